@@ -1,12 +1,17 @@
-"""Throughput of OT mode tracking (T = 25 steps, M = 6 components), with a reference run that
-calls ``ot.emd`` once per step, in the same process. Prints markdown tables.
+"""Throughput of OT mode tracking (T = 25 steps, M = 6 components) against a reference run that
+calls ``ot.emd`` once per step and against the forecasting model's own inference on as many
+agents, all in the same process; then the compile time of the kernels. Prints markdown.
 
-    .venv/bin/python benchmarks/tracking.py --agents 4000 --workers 2
+    .venv/bin/python benchmarks/tracking.py --agents 4000 --pot-agents 400 --rounds 3
 
 The mixtures are synthetic forecasts (``sammp_ext.trajectories.synthetic``, components that
 change branch with probability 0.1 per step, order shuffled). Every timed job runs once per
 round, the rounds interleaved, and the best round counts, so that a change of load during
-the run affects all rows alike; the load average is printed with the figures.
+the run affects all rows alike. Each run is timed by the wall clock and by the CPU time of
+the process (``time.process_time``, all its threads): on a machine shared with other jobs
+the CPU time is the steadier figure for one thread; the load average is printed with the
+figures. The model runs on scenes of 4 vehicles (16 history points), 64 scenes a batch, on
+one torch thread.
 """
 
 from __future__ import annotations
@@ -14,33 +19,60 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 
+import numba
 import numpy as np
 import ot
+import torch
 from ot.batch import solve_batch
 from ot.lp.emd_wrap import emd_c
 
+from sammp_ext.config import ModelConfig
+from sammp_ext.models import build_model
 from sammp_ext.trajectories import TrackingParams, track_modes_batch
 from sammp_ext.trajectories.emd import emd_batch, emd_loop
 from sammp_ext.trajectories.gaussians import pairwise_w2_squared
 from sammp_ext.trajectories.mixture import Mixtures, validate_mixtures
-from sammp_ext.trajectories.plan import gate, gated_cost, typical_step
+from sammp_ext.trajectories.plan import gate, gated_cost, step_plans, typical_step
 from sammp_ext.trajectories.synthetic import synthetic_set
-from sammp_ext.trajectories.tracking import _all_modes
+from sammp_ext.trajectories.tracking import _modes_and_links
+
+HISTORY, VEHICLES, SCENES_PER_BATCH = 16, 4, 64
+MODELS = {
+    "tiny (feature_size 32, heads 4, decoder_hidden 32)": ModelConfig(
+        feature_size=32, heads=4, decoder_hidden=32
+    ),
+    "paper (feature_size 128, heads 8, decoder_hidden 128)": ModelConfig(),
+}
+JIT_PROBE = """
+import time
+start = time.perf_counter()
+from sammp_ext.trajectories import track_modes_batch
+from sammp_ext.trajectories.synthetic import synthetic_set
+imported = time.perf_counter()
+track_modes_batch(synthetic_set(4, seed=0).mixtures, progress=False)
+print(imported - start, time.perf_counter() - imported)
+"""
 
 
-def interleaved(jobs: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
-    """Best time of every job over ``rounds`` rounds, each round running every job once."""
-    best = dict.fromkeys(jobs, np.inf)
+def interleaved(
+    jobs: dict[str, Callable[[], object]], rounds: int
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Best wall and best CPU time of every job over ``rounds`` rounds, each round running
+    every job once."""
+    wall, cpu = dict.fromkeys(jobs, np.inf), dict.fromkeys(jobs, np.inf)
     for _ in range(rounds):
         for name, fn in jobs.items():
-            start = time.perf_counter()
+            w0, c0 = time.perf_counter(), time.process_time()
             fn()
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
+            wall[name] = min(wall[name], time.perf_counter() - w0)
+            cpu[name] = min(cpu[name], time.process_time() - c0)
+    return wall, cpu
 
 
 def gated_plans(p: Mixtures) -> object:
@@ -53,6 +85,43 @@ def gated_plans(p: Mixtures) -> object:
     return emd_batch(a, b, cost.reshape(-1, m, m))
 
 
+def model_job(config: ModelConfig, agents: int, horizon: int) -> Callable[[], object]:
+    """Forecast ``agents`` vehicles in scenes of ``VEHICLES`` with the untrained model."""
+    torch.manual_seed(0)
+    model = build_model(config, n_pred=horizon).eval()
+    scenes = -(-agents // VEHICLES)
+    hist = torch.randn(scenes, VEHICLES, HISTORY, 2, generator=torch.Generator().manual_seed(0))
+    batches = [hist[i : i + SCENES_PER_BATCH] * 20 for i in range(0, scenes, SCENES_PER_BATCH)]
+
+    def run() -> None:
+        with torch.inference_mode():
+            for h in batches:
+                b = len(h)
+                model(
+                    h,
+                    torch.ones(b, VEHICLES, HISTORY, dtype=torch.bool),
+                    torch.ones(b, VEHICLES, dtype=torch.bool),
+                )
+
+    return run
+
+
+def jit_times() -> list[tuple[str, float, float]]:
+    """Import and first-call seconds of a fresh process, with an empty kernel cache (the
+    kernels compile) and with the cache just written (they load)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = os.environ | {"NUMBA_CACHE_DIR": cache}
+        for label in ("empty cache: compile", "cache written: load"):
+            out = subprocess.run(
+                [sys.executable, "-c", JIT_PROBE], env=env, capture_output=True, text=True,
+                check=True,
+            ).stdout  # fmt: skip
+            imported, first = (float(x) for x in out.split())
+            rows.append((label, imported, first))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=4000, help="agents of the batched runs")
@@ -61,13 +130,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    torch.set_num_threads(1)
 
     mixtures = synthetic_set(args.agents, seed=args.seed, role_swap=0.1).mixtures
     n, t_len, m = mixtures.shape[:3]
     few = mixtures[: args.pot_agents]
+    track_modes_batch(mixtures[:8], progress=False)  # load (or compile) the kernels
     chunk = TrackingParams().chunk  # the stages run chunk by chunk, as the pipeline does
     parts = [validate_mixtures(mixtures[i : i + chunk]) for i in range(0, n, chunk)]
-    steps = [typical_step(p.means, p.weights)[1] for p in parts]
+    plans = [step_plans(p.means, p.covs, p.weights, 1.5) for p in parts]
     mx = validate_mixtures(mixtures)
     cost = gated_cost(
         pairwise_w2_squared(mx.means, mx.covs),
@@ -80,12 +151,9 @@ def main() -> None:
         for i in range(k):
             emd_c(a[i], b[i], cost[i], 100000, 1)
 
-    runs = {
-        "track_modes_batch, emd_batch, 1 thread": (
-            n,
-            lambda: track_modes_batch(mixtures, progress=False),
-        ),
-        f"track_modes_batch, emd_batch, {args.workers} threads": (
+    runs: dict[str, tuple[int, Callable[[], object]]] = {
+        "track_modes_batch, 1 thread": (n, lambda: track_modes_batch(mixtures, progress=False)),
+        f"track_modes_batch, {args.workers} threads": (
             n,
             lambda: track_modes_batch(mixtures, workers=args.workers, progress=False),
         ),
@@ -93,11 +161,16 @@ def main() -> None:
             n,
             lambda: track_modes_batch(mixtures, seed_previous=False, progress=False),
         ),
-        "track_modes_batch, one ot.emd per step (solver='pot')": (
+        "the same, 1 thread, one ot.emd per step (solver='pot')": (
             len(few),
             lambda: track_modes_batch(few, solver="pot", progress=False),
         ),
     }
+    runs |= {
+        f"model inference, {name}, 1 thread": (n, model_job(config, n, t_len))
+        for name, config in MODELS.items()
+    }
+    params = TrackingParams()
     stages = {
         "validation": lambda: [
             validate_mixtures(mixtures[i : i + chunk]) for i in range(0, n, chunk)
@@ -107,8 +180,8 @@ def main() -> None:
             gate(p.means, *typical_step(p.means, p.weights), 1.5, None) for p in parts
         ],
         "costs + gate + OT plans (emd_batch)": lambda: [gated_plans(p) for p in parts],
-        "modes (25 steps)": lambda: [
-            _all_modes(p, st, TrackingParams()) for p, st in zip(parts, steps, strict=True)
+        "modes of 25 steps + linking (compiled, per agent)": lambda: [
+            _modes_and_links(p, pl, params) for p, pl in zip(parts, plans, strict=True)
         ],
     }
     solvers = {
@@ -120,7 +193,7 @@ def main() -> None:
     jobs: dict[str, Callable[[], object]] = {name: fn for name, (_, fn) in runs.items()}
     jobs |= stages
     jobs |= {name: fn for name, (_, fn) in solvers.items()}
-    best = interleaved(jobs, args.rounds)
+    wall, cpu = interleaved(jobs, args.rounds)
 
     # POT's batched solver is iterative: one run, with its error against the exact cost
     kb = min(k, 300)
@@ -133,32 +206,37 @@ def main() -> None:
     batch_err = float(np.median(np.abs((res.plan * cost[:kb]).sum(axis=(1, 2)) - exact)))
     stats = emd_batch(a[:k], b[:k], cost[:k])[2]
     load1 = os.getloadavg()[0]
+    jit = jit_times()
 
     print(f"`.venv/bin/python benchmarks/tracking.py {' '.join(sys.argv[1:])}`\n")
     print(
-        f"{platform.machine()}, {os.cpu_count()} cores, numpy {np.__version__}, POT "
-        f"{ot.__version__}; load average {load0:.1f} at start, {load1:.1f} at end; "
-        f"T = {t_len}, M = {m}; best of {args.rounds} interleaved rounds\n"
+        f"{platform.machine()}, {os.cpu_count()} cores, numpy {np.__version__}, numba "
+        f"{numba.__version__}, POT {ot.__version__}, torch {torch.__version__}; load average "
+        f"{load0:.1f} at start, {load1:.1f} at end; T = {t_len}, M = {m}; best of "
+        f"{args.rounds} interleaved rounds\n"
     )
-    print("| run | agents | seconds | agents / s | µs / agent |\n|---|---|---|---|---|")
+    print("| run | agents | wall s | agents / s (wall) | CPU s | agents / s (CPU) |")
+    print("|---|---|---|---|---|---|")
     for name, (agents, _) in runs.items():
-        sec = best[name]
-        print(
-            f"| {name} | {agents} | {sec:.2f} | {agents / sec:,.0f} | {1e6 * sec / agents:,.0f} |"
-        )
-    print(f"\n| stage (1 thread, {n} agents, chunks of {chunk}) | seconds | µs / agent |")
+        w, c = wall[name], cpu[name]
+        print(f"| {name} | {agents} | {w:.2f} | {agents / w:,.0f} | {c:.2f} | {agents / c:,.0f} |")
+    print(f"\n| stage (1 thread, {n} agents, chunks of {chunk}) | CPU s | µs / agent (CPU) |")
     print("|---|---|---|")
     for name in stages:
-        print(f"| {name} | {best[name]:.3f} | {1e6 * best[name] / n:,.1f} |")
-    print(f"\n| OT solver, {m}x{m} problems | µs / problem | median cost error |\n|---|---|---|")
+        print(f"| {name} | {cpu[name]:.3f} | {1e6 * cpu[name] / n:,.1f} |")
+    print(f"\n| OT solver, {m}x{m} problems | µs / problem (CPU) | median cost error |")
+    print("|---|---|---|")
     for name, (count, _) in solvers.items():
-        print(f"| {name} | {1e6 * best[name] / count:,.1f} | 0 |")
+        print(f"| {name} | {1e6 * cpu[name] / count:,.1f} | 0 |")
     name = "ot.batch.solve_batch (proximal, reg 0.1, 200 it.)"
     print(f"| {name} | {1e6 * batch_time:,.1f} | {batch_err:.2g} |")
     print(
         f"\nemd_batch on {k} problems: {stats.pivots / k:.2f} pivots per problem "
         f"(at most {stats.max_pivots}), {stats.fallbacks} handed to ot.emd"
     )
+    print("\n| fresh process (kernels) | import s | first call s (4 agents) |\n|---|---|---|")
+    for label, imported, first in jit:
+        print(f"| {label} | {imported:.2f} | {first:.2f} |")
 
 
 if __name__ == "__main__":

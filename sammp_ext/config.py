@@ -112,7 +112,8 @@ class TrainConfig:
     epochs: int = 10  # passes over the training split
     batch_size: int = 64  # scenes per batch
     lr: float = 1e-3  # Adam learning rate
-    lr_decay: float = 1.0  # learning rate multiplied by this after every epoch
+    lr_schedule: Literal["cosine", "exponential"] = "cosine"  # see docs/training.md
+    lr_decay: float = 1.0  # exponential schedule: learning rate multiplied by this every epoch
     weight_decay: float = 0.0  # Adam weight decay
     grad_clip: float = 5.0  # gradient norm clipping threshold (0 = no clipping)
     seed: int = 0  # seed of weights, shuffling and dropout

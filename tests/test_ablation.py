@@ -329,7 +329,23 @@ def test_killed_run_resumes(base: Path, tmp_path: Path, monkeypatch: pytest.Monk
     )
     ((variant, seed, config),) = ablation.runs()
     killed = run_dir(tmp_path / "killed", variant, seed)
-    train(config.replace(**{"train.epochs": 1}), out=killed, progress=False)  # 1 epoch of 2
+    import sammp_ext.training.trainer as trainer_module
+
+    class Killed(Exception):
+        pass
+
+    real_validation, validations = trainer_module.validation_mnll, [0]
+
+    def killed_at_second_validation(*args: Any, **kwargs: Any) -> Any:
+        validations[0] += 1
+        if validations[0] == 2:
+            raise Killed
+        return real_validation(*args, **kwargs)
+
+    with monkeypatch.context() as patch:  # killed near the end of epoch 2 of 2
+        patch.setattr(trainer_module, "validation_mnll", killed_at_second_validation)
+        with pytest.raises(Killed):
+            train(config, out=killed, progress=False)
 
     calls: list[bool] = []
 

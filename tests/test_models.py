@@ -194,31 +194,39 @@ def test_lone_vehicles_empty_scenes_and_no_lanes_never_give_nan() -> None:
     assert model(**no_vehicle).shape == (4, 0, 4, 3, 6)
 
 
-def test_means_are_offsets_from_each_vehicles_last_observed_position_in_metres() -> None:
+def test_a_constant_decoder_output_is_constant_velocity_from_the_last_observed_position() -> None:
+    """Means accumulate per-step displacements: with the decoder's output fixed, step t (from
+    1) is at ``last + t * displacement``. The old absolute-offset decoder put every step at
+    ``last + offset``, so it had to learn each step's distance separately (the demo's
+    training failure, docs/model.md)."""
     model = _model(SMALL)
     with torch.no_grad():
         last = model.decoder.out
         last.weight.zero_()
         last.bias.zero_()
-        last.bias.view(3, 6)[:, 0] = torch.tensor([0.0, 0.1, -0.2])  # x offsets / scale
+        last.bias.view(3, 6)[:, 0] = torch.tensor([0.0, 0.1, -0.2])  # x steps / scale
+        last.bias.view(3, 6)[:, 1] = torch.tensor([0.05, 0.0, 0.0])
     batch = _batch(7, 2, 4)
     batch["hist_mask"][0, 1, -2:] = False  # vehicle whose last point is missing
     batch["hist"][0, 1, -2:] = 0.0
-    mean = model(**batch)[..., MEAN]
+    mean = model(**batch)[..., MEAN]  # (B, V, T, M, 2)
     last_seen = batch["hist"][:, :, -1].clone()
     last_seen[0, 1] = batch["hist"][0, 1, -3]
-    offset = torch.tensor([[0.0, 0.0], [1.0, 0.0], [-2.0, 0.0]])  # times input_scale_m = 10
-    expected = last_seen[:, :, None, None] + offset
+    step = torch.tensor([[0.0, 0.5], [1.0, 0.0], [-2.0, 0.0]])  # times input_scale_m = 10
+    t = torch.arange(1, 5, dtype=torch.float32)[:, None, None]  # (T, 1, 1)
+    expected = last_seen[:, :, None, None] + t * step  # (B, V, T, M, 2)
     real = batch["agent_mask"]
-    torch.testing.assert_close(mean[real], expected.expand_as(mean)[real], atol=1e-5, rtol=0)
+    torch.testing.assert_close(mean[real], expected[real], atol=1e-5, rtol=0)
 
 
 def test_forecast_scales_with_the_input_scale() -> None:
-    """Positions x k with input_scale_m x k give means and sigmas x k (below the clip floor)."""
+    """Positions x k with both input scales x k give means and sigmas x k (below the clip
+    floor)."""
     tiny_floor = dataclasses.replace(LANES, sigma_min=1e-6)
     a = _model(tiny_floor)
-    b = _model(dataclasses.replace(tiny_floor, input_scale_m=30.0))
+    b = SAMMP(dataclasses.replace(tiny_floor, input_scale_m=30.0), n_pred=4, step_scale_m=6.0)
     b.load_state_dict(a.state_dict())
+    b.eval()
     batch = _batch(8, 2, 5)
     scaled = {**batch, "hist": batch["hist"] * 3, "lanes": batch["lanes"] * 3}
     out_a, out_b = a(**batch), b(**scaled)

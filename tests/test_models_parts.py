@@ -17,7 +17,7 @@ from sammp_ext.models import (
     RepeatedInputLSTM,
     TrajectoryEncoder,
 )
-from sammp_ext.models.features import point_features
+from sammp_ext.models.features import POINT_CHANNELS, point_features
 from sammp_ext.models.mixture import RHO_LIMIT, unpack, validate
 from sammp_ext.models.packing import Packing
 from sammp_ext.models.sammp import last_position
@@ -171,10 +171,14 @@ def test_attention_rejects_heads_that_do_not_divide_the_width() -> None:
 
 def test_decoder_applies_the_papers_activations_in_metres() -> None:
     dec = MixtureDecoder(8, 16, 3, sigma_min=0.1, scale_m=10.0)
-    x, origin = torch.randn(5, 8), torch.randn(5, 2) * 30
-    o = dec.out(dec.hidden(x)).view(5, 3, 6).double()
+    x, origin = torch.randn(4, 5, 8), torch.randn(5, 2) * 30  # (T, N, D), (N, 2)
+    o = dec.out(dec.hidden(x)).view(4, 5, 3, 6).double()
     mix = unpack(dec(x, origin).double())
-    torch.testing.assert_close(mix.mean, origin.double()[:, None] + 10 * o[..., 0:2])
+    # Means: the per-step displacements 10 * o12 summed up to each step, by a Python loop.
+    position = origin.double()[:, None].expand(5, 3, 2)
+    for t in range(4):
+        position = position + 10 * o[t, ..., 0:2]
+        torch.testing.assert_close(mix.mean[t], position, atol=1e-5, rtol=1e-6)
     expected_sigma = torch.maximum(10 * torch.exp(o[..., 2:4] / 2), torch.tensor(0.1).double())
     torch.testing.assert_close(mix.sigma, expected_sigma)
     torch.testing.assert_close(mix.rho, RHO_LIMIT * torch.tanh(o[..., 4]))
@@ -211,16 +215,33 @@ def test_validate_names_the_broken_invariant() -> None:
 
 
 def test_point_features_zero_missing_points_whatever_they_hold() -> None:
-    points = torch.tensor([[[10.0, -20.0], [float("nan"), 3.0], [0.0, 0.0]]])
-    valid = torch.tensor([[True, False, True]])
-    feats = point_features(points, valid, 10.0)
-    expected = torch.tensor([[[1.0, -2.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])
+    points = torch.tensor([[[10.0, -20.0], [float("nan"), 3.0], [0.0, 0.0], [4.0, 1.0]]])
+    valid = torch.tensor([[True, False, True, True]])
+    feats = point_features(points, valid, 10.0, 2.0)
+    # x / 10, y / 10, displacement from the previous point / 2 (0 without one), validity
+    expected = torch.tensor(
+        [
+            [
+                [1.0, -2.0, 0.0, 0.0, 1.0],
+                [0.0, 0.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, 0.0, 1.0],
+                [0.4, 0.1, 2.0, 0.5, 1.0],
+            ]
+        ]
+    )
     assert torch.equal(feats, expected)
+
+
+def test_point_feature_displacements_do_not_depend_on_where_the_track_is() -> None:
+    points = torch.randn(3, 6, 2) * 20
+    valid = torch.rand(3, 6) > 0.3
+    moved = point_features(points + torch.tensor([35.0, -12.0]), valid, 10.0, 2.0)
+    torch.testing.assert_close(moved[..., 2:], point_features(points, valid, 10.0, 2.0)[..., 2:])
 
 
 def test_trajectory_encoder_is_a_causal_conv1d_then_the_lstms_final_state() -> None:
     enc = TrajectoryEncoder(8)
-    x = torch.randn(4, 6, 3)
+    x = torch.randn(4, 6, POINT_CHANNELS)
     conv = torch.relu(enc.conv(nn.functional.pad(x.transpose(1, 2), (2, 0))))  # (N, D, H)
     ref = _nn_lstm_like(enc.lstm)
     _, (h, _) = ref(conv.permute(2, 0, 1))
@@ -229,7 +250,7 @@ def test_trajectory_encoder_is_a_causal_conv1d_then_the_lstms_final_state() -> N
 
 def test_trajectory_encoder_accepts_any_history_length_and_reads_every_point() -> None:
     enc = TrajectoryEncoder(8)
-    x = torch.randn(4, 6, 3)
+    x = torch.randn(4, 6, POINT_CHANNELS)
     full = enc(x)
     assert full.shape == (4, 8)
     for h in (1, 2, 3):
@@ -242,7 +263,7 @@ def test_trajectory_encoder_accepts_any_history_length_and_reads_every_point() -
 
 def test_lane_encoder_reads_the_centerline_in_both_directions() -> None:
     enc = LaneEncoder(8)
-    lanes = torch.randn(3, 5, 3)
+    lanes = torch.randn(3, 5, POINT_CHANNELS)
     out = enc(lanes)
     assert out.shape == (3, 8)
     # The backward half at point 0 of the reversed lane is the forward half's mirror image.

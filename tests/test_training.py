@@ -116,8 +116,9 @@ def _comparable(records: list[dict]) -> list[tuple]:
 
 def test_run_folder_metrics_checkpoints_and_learning(cache: Path, tmp_path: Path) -> None:
     config = _config(
-        "train.epochs=2", "train.max_batches_per_epoch=5", "train.log_every=2", "train.lr_decay=0.5"
-    )
+        "train.epochs=2", "train.max_batches_per_epoch=5", "train.log_every=2",
+        "train.lr_schedule=exponential", "train.lr_decay=0.5",
+    )  # fmt: skip
     result = train(config, data=cache, out=tmp_path / "run", progress=False)
     run = tmp_path / "run"
     assert result.run_dir == run and result.epochs == 2 and result.steps == 10
@@ -210,7 +211,7 @@ def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(cache: Path, tm
     # Dropout draws from the torch RNG, so the RNG states must be restored too.
     config = _config(
         "train.epochs=2", "train.max_batches_per_epoch=4", "train.log_every=3",
-        "model.dropout=0.2", "train.lr_decay=0.7", "train.max_val_batches=1",
+        "model.dropout=0.2", "train.lr_schedule=cosine", "train.max_val_batches=1",
     )  # fmt: skip
     (tmp_path / "config.toml").write_text(dumps(config))
     (tmp_path / "killable.py").write_text(_KILLABLE)
@@ -244,7 +245,10 @@ def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(cache: Path, tm
 
 
 def test_resume_from_an_epoch_end_with_more_epochs_equals_one_longer_run(cache: Path, tmp_path):
-    short = _config("train.epochs=1", "train.max_batches_per_epoch=3")
+    # The cosine schedule depends on the run's length, so only this one extends exactly.
+    short = _config(
+        "train.epochs=1", "train.max_batches_per_epoch=3", "train.lr_schedule=exponential"
+    )
     longer = short.replace(**{"train.epochs": 2})
     train(short, data=cache, out=tmp_path / "a", progress=False)
     assert train(short, data=cache, out=tmp_path / "a", resume=True, progress=False).steps == 3

@@ -3,6 +3,7 @@ checkpoint files (atomic, weights-only, refused when foreign), devices, the metr
 
 from __future__ import annotations
 
+import itertools
 import random
 from pathlib import Path
 
@@ -31,6 +32,7 @@ from sammp_ext.training.sampler import (
     epoch_permutation,
     global_batch_count,
 )
+from sammp_ext.training.schedule import learning_rate
 
 CPU = torch.device("cpu")
 
@@ -112,13 +114,11 @@ def _checkpoint(**model_overrides: object) -> Checkpoint:
     config = load_config(None, [f"model.{k}={v}" for k, v in model_overrides.items()])
     layer = torch.nn.Linear(3, 2)
     opt = torch.optim.Adam(layer.parameters())
-    sched = torch.optim.lr_scheduler.ExponentialLR(opt, 0.5)
     layer(torch.ones(1, 3)).sum().backward()
     opt.step()
-    sched.step()
     return Checkpoint(
         config=config, model_state=layer.state_dict(), optimizer_state=opt.state_dict(),
-        scheduler_state=sched.state_dict(), rng=[capture_rng(CPU)], epoch=1, batch_in_epoch=2,
+        rng=[capture_rng(CPU)], epoch=1, batch_in_epoch=2,
         step=7, val_mnll=1.5, best_val_mnll=1.25, elapsed_s=3.0, agent_samples=99,
         epoch_totals={"nll": 1.0, "count": 2.0, "agents": 3.0, "grad_norm": 0.5, "steps": 2,
                       "seconds": 0.1},
@@ -137,7 +137,7 @@ def test_checkpoint_round_trip_is_plain_data_loaded_weights_only(tmp_path: Path)
     assert back.epoch_totals == original.epoch_totals
     for k, v in original.model_state.items():
         assert torch.equal(back.model_state[k], v)
-    assert back.scheduler_state == original.scheduler_state
+    assert back.optimizer_state["state"][0]["step"] == original.optimizer_state["state"][0]["step"]
     assert [p.name for p in tmp_path.iterdir()] == ["last.pt"]  # no temporary left
 
 
@@ -219,3 +219,24 @@ def test_resumed_log_keeps_the_lines_up_to_the_checkpoint(tmp_path: Path) -> Non
     assert [r["step"] for r in read_metrics(tmp_path / "metrics.jsonl")] == [2, 4]
     MetricsLog(tmp_path, enabled=True, resume_step=None)  # a new run starts a new file
     assert (tmp_path / "metrics.jsonl").read_text() == ""
+
+
+# -- learning-rate schedule ------------------------------------------------------------------
+
+
+def test_cosine_schedule_follows_the_closed_form_over_the_whole_run() -> None:
+    train = load_config(None, ["train.lr=0.01", "train.epochs=4", "train.lr_schedule=cosine"]).train
+    steps_per_epoch = 25  # 100 steps in all
+    assert learning_rate(train, 0, 0, steps_per_epoch) == pytest.approx(0.01)
+    assert learning_rate(train, 50, 2, steps_per_epoch) == pytest.approx(0.005)
+    assert learning_rate(train, 25, 1, steps_per_epoch) == pytest.approx(0.01 * (1 + 0.5**0.5) / 2)
+    lrs = [learning_rate(train, s, s // steps_per_epoch, steps_per_epoch) for s in range(100)]
+    assert all(a > b > 0 for a, b in itertools.pairwise(lrs))
+
+
+def test_exponential_schedule_is_constant_within_an_epoch() -> None:
+    train = load_config(
+        None, ["train.lr=0.01", "train.lr_schedule=exponential", "train.lr_decay=0.5"]
+    ).train
+    assert learning_rate(train, 0, 0, 10) == learning_rate(train, 9, 0, 10) == pytest.approx(0.01)
+    assert learning_rate(train, 30, 3, 10) == pytest.approx(0.01 / 8)

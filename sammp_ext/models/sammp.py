@@ -16,7 +16,7 @@ from sammp_ext.errors import ConfigError, DataError
 from sammp_ext.models.attention import MultiHeadSelfAttention
 from sammp_ext.models.decoder import MixtureDecoder
 from sammp_ext.models.encoder import TrajectoryEncoder
-from sammp_ext.models.features import point_features
+from sammp_ext.models.features import STEP_SCALE_M, point_features
 from sammp_ext.models.lane_encoder import LaneEncoder
 from sammp_ext.models.lstm import RepeatedInputLSTM
 from sammp_ext.models.mixture import N_PARAMS
@@ -80,13 +80,18 @@ class SAMMP(nn.Module):
     (attention layer 2, None when switched off) and ``decoder``.
     """
 
-    def __init__(self, config: ModelConfig, *, n_pred: int = 25) -> None:
+    def __init__(
+        self, config: ModelConfig, *, n_pred: int = 25, step_scale_m: float = STEP_SCALE_M
+    ) -> None:
         super().__init__()
         _check_config(config)
+        if not step_scale_m > 0:
+            raise ConfigError(f"step_scale_m: expected a number > 0 [m], got {step_scale_m!r}")
         d = config.feature_size
         self.n_pred = n_pred
         self.feature_size = d
         self.scale_m = config.input_scale_m
+        self.step_scale_m = step_scale_m
         self.encoder = TrajectoryEncoder(d)
         self.lane_encoder = LaneEncoder(d) if config.lanes else None
         self.interactor = MultiHeadSelfAttention(
@@ -128,6 +133,7 @@ class SAMMP(nn.Module):
             packing.pack(lanes.reshape(b * n_lanes, p, 2)),
             packing.pack(lane_mask.reshape(b * n_lanes, p)),
             self.scale_m,
+            self.step_scale_m,
         )
         encoded = packing.unpack(self.lane_encoder(feats))
         return encoded.view(b, n_lanes, self.feature_size), real
@@ -163,6 +169,7 @@ class SAMMP(nn.Module):
             vehicles.pack(hist.reshape(b * v, h, 2)),
             vehicles.pack(valid.reshape(b * v, h)),
             self.scale_m,
+            self.step_scale_m,
         )
         x = vehicles.unpack(self.encoder(feats)).view(b, v, d)
         x = self.interactor(x, agent_mask, *self._encode_lanes(lanes, lane_mask))
@@ -171,7 +178,7 @@ class SAMMP(nn.Module):
             full = vehicles.unpack(seq, dim=1).view(n, b, v, d)
             seq = vehicles.pack(self.forecast_attention(full, agent_mask).view(n, b * v, d), 1)
         mixture = self.decoder(seq, vehicles.pack(origin))  # (T, N_real, M, 6)
-        placeholder = self.decoder(seq.new_zeros(d), origin.new_zeros(2))
+        placeholder = self.decoder(seq.new_zeros(n, 1, d), origin.new_zeros(1, 2))  # (T, 1, M, 6)
         mixture = vehicles.unpack(mixture, dim=1, fill=placeholder)
         return mixture.view(n, b, v, *mixture.shape[-2:]).permute(1, 2, 0, 3, 4).contiguous()
 

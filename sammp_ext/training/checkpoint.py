@@ -23,7 +23,7 @@ from sammp_ext.errors import SammpError
 from sammp_ext.models import build_model
 
 FORMAT = "sammp-ext-checkpoint"
-VERSION = 1
+VERSION = 2  # 2: no scheduler state (the learning rate is a function of the step)
 LAST, BEST = "last.pt", "best.pt"
 
 # Keys a resumed run may change: they do not alter the weights it reaches.
@@ -63,7 +63,6 @@ class Checkpoint:
     config: Config
     model_state: dict[str, torch.Tensor]
     optimizer_state: dict[str, Any]
-    scheduler_state: dict[str, Any]
     rng: list[dict[str, Any]]  # per rank, see sammp_ext.training.rng
     epoch: int
     batch_in_epoch: int
@@ -88,7 +87,6 @@ class Checkpoint:
             "config": to_dict(self.config),
             "model": self.model_state,
             "optimizer": self.optimizer_state,
-            "scheduler": self.scheduler_state,
             "rng": self.rng,
             "epoch": self.epoch,
             "batch_in_epoch": self.batch_in_epoch,
@@ -120,7 +118,7 @@ def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
 
 
 _REQUIRED = (
-    "model_kind", "config", "model", "optimizer", "scheduler", "rng", "epoch", "batch_in_epoch",
+    "model_kind", "config", "model", "optimizer", "rng", "epoch", "batch_in_epoch",
     "step", "val_mnll", "best_val_mnll", "elapsed_s", "agent_samples", "epoch_totals",
 )  # fmt: skip
 
@@ -156,7 +154,6 @@ def load_checkpoint(path: str | Path, *, map_location: str | torch.device = "cpu
         config=config,
         model_state=raw["model"],
         optimizer_state=raw["optimizer"],
-        scheduler_state=raw["scheduler"],
         rng=list(raw["rng"]),
         epoch=int(raw["epoch"]),
         batch_in_epoch=int(raw["batch_in_epoch"]),

@@ -40,7 +40,8 @@ from sammp_ext.training.distributed import DistContext, distributed
 from sammp_ext.training.metrics_log import MetricsLog
 from sammp_ext.training.objective import batch_nll, to_device
 from sammp_ext.training.rng import capture_rng, restore_rng, seed_all
-from sammp_ext.training.sampler import TrainBatches, derive_seed
+from sammp_ext.training.sampler import TrainBatches, derive_seed, global_batch_count
+from sammp_ext.training.schedule import learning_rate
 from sammp_ext.training.validation import validation_mnll
 
 # Purposes mixed into derived seeds, so that no two random streams coincide.
@@ -158,7 +159,9 @@ def _find_resume_point(run_dir: Path, config: Config, resume: bool) -> Checkpoin
 class _Run:
     """The state of one training run in this process."""
 
-    def __init__(self, config: Config, ctx: DistContext, run_dir: Path, progress: bool) -> None:
+    def __init__(
+        self, config: Config, ctx: DistContext, run_dir: Path, progress: bool, n_train: int
+    ) -> None:
         self.config, self.ctx, self.run_dir, self.progress = config, ctx, run_dir, progress
         tc = config.train
         seed_all(tc.seed)
@@ -174,7 +177,9 @@ class _Run:
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay
         )
-        self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, tc.lr_decay)
+        self.steps_per_epoch = global_batch_count(
+            n_train, tc.batch_size, ctx.world_size, tc.max_batches_per_epoch
+        )
         self.epoch = self.batch_in_epoch = self.step = self.agent_samples = 0
         self.val: float | None = None
         self.best: float | None = None
@@ -188,7 +193,6 @@ class _Run:
     def restore(self, checkpoint: Checkpoint) -> None:
         load_state(self.model, checkpoint)
         self.optimizer.load_state_dict(checkpoint.optimizer_state)
-        self.scheduler.load_state_dict(checkpoint.scheduler_state)
         rank = self.ctx.rank
         if rank < len(checkpoint.rng):
             restore_rng(checkpoint.rng[rank], self.ctx.device)
@@ -216,7 +220,6 @@ class _Run:
             config=self.config,
             model_state=self.model.state_dict(),
             optimizer_state=self.optimizer.state_dict(),
-            scheduler_state=self.scheduler.state_dict(),
             rng=rng,
             epoch=self.epoch,
             batch_in_epoch=self.batch_in_epoch,
@@ -259,6 +262,9 @@ class _Run:
                 f"gradient norm {grad_norm}; {kept}. Try a lower train.lr or train.grad_clip, "
                 "or check the data for bad positions."
             )
+        lr = learning_rate(tc, self.step, self.epoch, self.steps_per_epoch)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         self.optimizer.step()
         return _StepStats(nll_sum, n_valid, n_agents, grad_norm)
 
@@ -330,9 +336,8 @@ class _Run:
         )
 
     def end_epoch(self, val: float | None, log: MetricsLog) -> None:
-        """Log the epoch, decay the learning rate, checkpoint (``best.pt`` if it improved)."""
+        """Log the epoch, checkpoint (``best.pt`` if it improved)."""
         self.log_line(log, "epoch", self.epoch_totals, val)
-        self.scheduler.step()
         improved = val is not None and (self.best is None or val < self.best)
         self.val = val
         self.best = val if improved else self.best
@@ -375,7 +380,7 @@ def train(
         if error is not None:
             raise error
         train_set, val_set = _open_datasets(cache, config)
-        run = _Run(config, ctx, run_dir, progress)
+        run = _Run(config, ctx, run_dir, progress, len(train_set))
         if checkpoint is not None:
             run.restore(checkpoint)
         log = MetricsLog(

@@ -1,4 +1,4 @@
-"""Trajectories from sequences of 2-D Gaussian mixtures (numpy, scipy and POT; no torch).
+"""Trajectories from sequences of 2-D Gaussian mixtures (numpy, numba, scipy, POT; no torch).
 
 Mixtures are arrays ``(..., T, M, 6)`` of ``[mu_x, mu_y, sigma_x, sigma_y, rho, weight]``.
 See docs/trajectories.md for the algorithm and its parameters.

@@ -9,6 +9,7 @@ or ``scipy.linalg.sqrtm`` is needed anywhere.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def det2(s: np.ndarray) -> np.ndarray:
@@ -41,13 +42,45 @@ def packed2(c: np.ndarray) -> np.ndarray:
     return np.stack([c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]], axis=-1)
 
 
-def _w2_fields(m0x, m0y, a0, b0, c0, m1x, m1y, a1, b1, c1):
-    """W2^2 from the fields of two Gaussians (means, covariance entries), broadcast."""
+@njit(cache=True, nogil=True)
+def _w2(
+    m0x: float, m0y: float, a0: float, b0: float, c0: float,
+    m1x: float, m1y: float, a1: float, b1: float, c1: float,
+) -> float:  # fmt: skip
+    """W2^2 between two Gaussians given by their means and covariance entries."""
     tr_prod = a0 * a1 + 2.0 * b0 * b1 + c0 * c1
-    root = np.sqrt(np.maximum((a0 * c0 - b0 * b0) * (a1 * c1 - b1 * b1), 0.0))
-    cross = np.sqrt(np.maximum(tr_prod + 2.0 * root, 0.0))
+    root = np.sqrt(max((a0 * c0 - b0 * b0) * (a1 * c1 - b1 * b1), 0.0))
+    cross = np.sqrt(max(tr_prod + 2.0 * root, 0.0))
     dx, dy = m0x - m1x, m0y - m1y
-    return np.maximum(dx * dx + dy * dy + (a0 + c0) + (a1 + c1) - 2.0 * cross, 0.0)
+    return max(dx * dx + dy * dy + (a0 + c0) + (a1 + c1) - 2.0 * cross, 0.0)
+
+
+@njit(cache=True, nogil=True)
+def _w2_rows(
+    mean0: np.ndarray, cov0: np.ndarray, mean1: np.ndarray, cov1: np.ndarray, out: np.ndarray
+) -> None:
+    """``out[p]`` = W2^2 between row p of (``mean0``, ``cov0``) and of (``mean1``, ``cov1``)."""
+    for p in range(len(out)):
+        out[p] = _w2(
+            mean0[p, 0], mean0[p, 1], cov0[p, 0], cov0[p, 1], cov0[p, 2],
+            mean1[p, 0], mean1[p, 1], cov1[p, 0], cov1[p, 1], cov1[p, 2],
+        )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _w2_pairs(means: np.ndarray, covs: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (N, T-1, M, M) of ``pairwise_w2_squared``."""
+    n, t_len, m = means.shape[:3]
+    for a in range(n):
+        for t in range(t_len - 1):
+            for i in range(m):
+                for j in range(m):
+                    out[a, t, i, j] = _w2(
+                        means[a, t, i, 0], means[a, t, i, 1],
+                        covs[a, t, i, 0], covs[a, t, i, 1], covs[a, t, i, 2],
+                        means[a, t + 1, j, 0], means[a, t + 1, j, 1],
+                        covs[a, t + 1, j, 0], covs[a, t + 1, j, 1], covs[a, t + 1, j, 2],
+                    )  # fmt: skip
 
 
 def w2_squared(
@@ -58,10 +91,15 @@ def w2_squared(
     ``W2^2 = |m0 - m1|^2 + tr S0 + tr S1 - 2 sqrt(tr(S0 S1) + 2 sqrt(det S0 det S1))``,
     exact for 2x2 covariances. ``mean*`` (..., 2), ``cov*`` (..., 3).
     """
-    return _w2_fields(
-        mean0[..., 0], mean0[..., 1], cov0[..., 0], cov0[..., 1], cov0[..., 2],
-        mean1[..., 0], mean1[..., 1], cov1[..., 0], cov1[..., 1], cov1[..., 2],
-    )  # fmt: skip
+    args = [np.asarray(x, dtype=np.float64) for x in (mean0, cov0, mean1, cov1)]
+    shape = np.broadcast_shapes(*(x.shape[:-1] for x in args))
+    m0, c0, m1, c1 = (
+        np.ascontiguousarray(np.broadcast_to(x, (*shape, x.shape[-1])).reshape(-1, x.shape[-1]))
+        for x in args
+    )
+    out = np.empty(len(m0))
+    _w2_rows(m0, c0, m1, c1, out)
+    return out.reshape(shape)[()]  # a scalar for scalar inputs, as numpy gives
 
 
 def pairwise_w2_squared(means: np.ndarray, covs: np.ndarray) -> np.ndarray:
@@ -70,12 +108,10 @@ def pairwise_w2_squared(means: np.ndarray, covs: np.ndarray) -> np.ndarray:
     ``means`` (N, T, M, 2), ``covs`` (N, T, M, 3) -> ``(N, T-1, M, M)``, entry
     ``[n, t, i, j]`` between component i at step t and component j at step t+1.
     """
-    return w2_squared(
-        means[:, :-1, :, None, :],
-        covs[:, :-1, :, None, :],
-        means[:, 1:, None, :, :],
-        covs[:, 1:, None, :, :],
-    )
+    n, t_len, m = means.shape[:3]
+    out = np.empty((n, max(t_len - 1, 0), m, m))
+    _w2_pairs(np.ascontiguousarray(means, np.float64), np.ascontiguousarray(covs, np.float64), out)
+    return out
 
 
 def monge_map(cov0: np.ndarray, cov1: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from sammp_ext.trajectories.emd import emd_batch, emd_loop
 from sammp_ext.trajectories.gaussians import pairwise_w2_squared, w2_squared
@@ -63,16 +64,48 @@ def typical_step(
     than ``min_step`` per step the heading is zero (no direction). Returns (N, T-1, 2) unit
     headings (or zeros) and (N, T-1, 2) displacements [m].
     """
-    centre = np.einsum("ntm,ntmi->nti", weights, means)  # (N, T, 2)
-    t_len = centre.shape[1]
-    lo = np.maximum(np.arange(t_len - 1) - window, 0)
-    hi = np.minimum(np.arange(t_len - 1) + 1 + window, t_len - 1)
-    chord = centre[:, hi] - centre[:, lo]
-    length = np.linalg.norm(chord, axis=-1, keepdims=True)
-    moving = length >= min_step * (hi - lo)[:, None]
-    head = np.where(moving, chord / np.maximum(length, 1e-300), 0.0)
-    disp = np.diff(centre, axis=1)
-    return head, head * (disp * head).sum(axis=-1, keepdims=True)
+    n, t_len = weights.shape[:2]
+    head, step = np.zeros((n, max(t_len - 1, 0), 2)), np.zeros((n, max(t_len - 1, 0), 2))
+    _typical_step(
+        np.ascontiguousarray(means, np.float64),
+        np.ascontiguousarray(weights, np.float64),
+        window,
+        min_step,
+        head,
+        step,
+    )
+    return head, step
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _typical_step(
+    means: np.ndarray,
+    weights: np.ndarray,
+    window: int,
+    min_step: float,
+    head: np.ndarray,
+    step: np.ndarray,
+) -> None:
+    """``head`` and ``step`` (N, T-1, 2) of ``typical_step`` (zeros on entry)."""
+    n, t_len, m = weights.shape
+    centre = np.empty((t_len, 2))
+    for a in range(n):
+        for t in range(t_len):
+            cx = cy = 0.0
+            for k in range(m):
+                cx += weights[a, t, k] * means[a, t, k, 0]
+                cy += weights[a, t, k] * means[a, t, k, 1]
+            centre[t, 0], centre[t, 1] = cx, cy
+        for t in range(t_len - 1):
+            lo, hi = max(t - window, 0), min(t + 1 + window, t_len - 1)
+            dx, dy = centre[hi, 0] - centre[lo, 0], centre[hi, 1] - centre[lo, 1]
+            length = np.sqrt(dx * dx + dy * dy)
+            if length >= min_step * (hi - lo):
+                hx, hy = dx / max(length, 1e-300), dy / max(length, 1e-300)
+                sx, sy = centre[t + 1, 0] - centre[t, 0], centre[t + 1, 1] - centre[t, 1]
+                along = sx * hx + sy * hy
+                head[a, t, 0], head[a, t, 1] = hx, hy
+                step[a, t, 0], step[a, t, 1] = hx * along, hy * along
 
 
 def gate(
@@ -87,29 +120,74 @@ def gate(
     ``longitudinal``. Without a heading (a stopped agent) the lateral gate is a disc of
     radius ``lateral`` around the typical displacement."""
     n, t, m = means.shape[:3]
-    if lateral is None and longitudinal is None:
-        return np.ones((n, t - 1, m, m), dtype=bool)
-    # displacement of every transport, one coordinate at a time: (N, T-1, M, M) each
-    dx = means[:, 1:, None, :, 0] - means[:, :-1, :, None, 0]
-    dy = means[:, 1:, None, :, 1] - means[:, :-1, :, None, 1]
-    hx, hy = heading[:, :, None, None, 0], heading[:, :, None, None, 1]
-    moving = (hx != 0) | (hy != 0)
-    ex, ey = dx - step[:, :, None, None, 0], dy - step[:, :, None, None, 1]
     ok = np.ones((n, t - 1, m, m), dtype=bool)
-    if lateral is not None:
-        across = np.abs(dx * hy - dy * hx)
-        ok &= np.where(moving, across * across, ex * ex + ey * ey) <= lateral * lateral
-    if longitudinal is not None:
-        ok &= np.abs(ex * hx + ey * hy) <= longitudinal
+    if lateral is None and longitudinal is None:
+        return ok
+    _gate(
+        np.ascontiguousarray(means, np.float64),
+        np.ascontiguousarray(heading, np.float64),
+        np.ascontiguousarray(step, np.float64),
+        np.inf if lateral is None else lateral,
+        np.inf if longitudinal is None else longitudinal,
+        ok,
+    )
     return ok
+
+
+@njit(cache=True, nogil=True)
+def _gate(
+    means: np.ndarray,
+    heading: np.ndarray,
+    step: np.ndarray,
+    lateral: float,
+    longitudinal: float,
+    ok: np.ndarray,
+) -> None:
+    """``ok`` (N, T-1, M, M) of ``gate``; an infinite bound is no bound."""
+    n, t_len, m = means.shape[:3]
+    for a in range(n):
+        for t in range(t_len - 1):
+            hx, hy = heading[a, t, 0], heading[a, t, 1]
+            moving = hx != 0 or hy != 0
+            for i in range(m):
+                for j in range(m):
+                    dx = means[a, t + 1, j, 0] - means[a, t, i, 0]
+                    dy = means[a, t + 1, j, 1] - means[a, t, i, 1]
+                    ex, ey = dx - step[a, t, 0], dy - step[a, t, 1]
+                    if lateral < np.inf:
+                        across = abs(dx * hy - dy * hx)
+                        off = across * across if moving else ex * ex + ey * ey
+                        ok[a, t, i, j] = off <= lateral * lateral
+                    if longitudinal < np.inf:
+                        ok[a, t, i, j] &= abs(ex * hx + ey * hy) <= longitudinal
 
 
 def gated_cost(cost: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     """The cost plus a lexicographic penalty on gated cells (same shape, (..., m, n))."""
     m, n = cost.shape[-2:]
-    spread = cost.max(axis=(-2, -1), keepdims=True) - cost.min(axis=(-2, -1), keepdims=True)
-    penalty = 2.0 * (min(m, n) * spread + 1.0)
-    return np.where(allowed, cost, cost + penalty)
+    out = np.empty(np.shape(cost))
+    _gated_cost(
+        np.ascontiguousarray(cost, np.float64).reshape(-1, m, n),
+        np.ascontiguousarray(np.broadcast_to(allowed, out.shape), dtype=bool).reshape(-1, m, n),
+        out.reshape(-1, m, n),
+    )
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _gated_cost(cost: np.ndarray, allowed: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (B, m, n) of ``gated_cost``: gated cells cost ``2 (min(m, n) spread + 1)``
+    more, with ``spread`` the problem's cost range."""
+    bsz, m, n = cost.shape
+    for b in range(bsz):
+        lo, hi = np.inf, -np.inf
+        for i in range(m):
+            for j in range(n):
+                lo, hi = min(lo, cost[b, i, j]), max(hi, cost[b, i, j])
+        penalty = 2.0 * (min(m, n) * (hi - lo) + 1.0)
+        for i in range(m):
+            for j in range(n):
+                out[b, i, j] = cost[b, i, j] if allowed[b, i, j] else cost[b, i, j] + penalty
 
 
 def step_plans(

@@ -18,6 +18,9 @@ Per step a trajectory has its mode's position, the moment-matched covariance of 
 components and the component with the largest responsibility at the mode. ``interpolate``
 gives positions between steps along the McCann (W2 geodesic) path between the Gaussians of
 consecutive steps.
+
+The plans are computed for a chunk of agents at once (``plan.step_plans``); the modes and the
+linking then run agent by agent in compiled code (``track_kernel.track_agents``).
 """
 
 from __future__ import annotations
@@ -33,15 +36,13 @@ from tqdm import tqdm
 from sammp_ext.errors import DataError
 from sammp_ext.trajectories.gaussians import full2, mccann, packed2
 from sammp_ext.trajectories.mixture import Mixtures, validate_mixtures
-from sammp_ext.trajectories.modes import (
-    ModeParams,
-    ModeSet,
-    assemble_modes,
-    climb_seeds,
-    mixture_terms,
-    pair_midpoints,
-)
-from sammp_ext.trajectories.plan import Solver, step_plans
+from sammp_ext.trajectories.modes import ModeParams, mixture_terms, pair_midpoints
+from sammp_ext.trajectories.plan import Solver, StepPlans, step_plans
+from sammp_ext.trajectories.track_kernel import track_agents
+
+# a climb that comes this close to a maximum an earlier seed of its step found stops there
+# [local standard deviations]; see mode_kernels.climb_point
+SHORTCUT_SD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class TrackingParams:
     merge_tol: float = 0.05  # end points closer than this are one mode
     hessian_rtol: float = 1e-9  # negative-definiteness margin of the Hessian test (relative)
     weight_tol: float = 1e-4  # tolerance on the weights summing to 1 (they are renormalised)
-    chunk: int = 512  # agents processed together (memory ~ 0.3 MB per agent)
+    chunk: int = 512  # agents processed together (memory ~ 0.04 MB per agent)
 
     def __post_init__(self) -> None:
         positive = {
@@ -172,49 +173,7 @@ class TrajectoryBatch(Sequence[Trajectories]):
         )
 
 
-def _all_modes(mx: Mixtures, step: np.ndarray, params: TrackingParams) -> ModeSet:
-    """Modes of every step of every agent, as one batch of N * T mixtures.
-
-    Two climbs over all steps at once: from the component means (and pair midpoints), then,
-    with ``seed_previous``, from the modes this first climb found at the step before, moved
-    by the typical step. Returns a ``ModeSet`` with leading axis N * T (agent-major).
-    """
-    n, t_len, m = mx.shape
-    mp = params.mode_params()
-    means = mx.means.reshape(n * t_len, m, 2)
-    covs = mx.covs.reshape(n * t_len, m, 3)
-    weights = mx.weights.reshape(n * t_len, m)
-    terms = mixture_terms(means, covs, weights)
-    seeds, valid = [means], [np.ones((n * t_len, m), dtype=bool)]
-    if params.pair_seeds and m > 1:
-        mid = pair_midpoints(means, covs)
-        seeds.append(mid)
-        valid.append(np.ones(mid.shape[:2], dtype=bool))
-    ends = climb_seeds(terms, np.concatenate(seeds, axis=1), np.concatenate(valid, axis=1), mp)
-    first = assemble_modes(terms, covs, weights, ends, mp)
-    if not params.seed_previous or t_len == 1:
-        return first
-    k = first.positions.shape[1]
-    prev = np.zeros((n, t_len, k, 2))
-    prev[:, 1:] = first.positions.reshape(n, t_len, k, 2)[:, :-1] + step[:, :, None, :]
-    prev_ok = np.zeros((n, t_len, k), dtype=bool)
-    prev_ok[:, 1:] = first.valid.reshape(n, t_len, k)[:, :-1]
-    more = climb_seeds(terms, prev.reshape(n * t_len, k, 2), prev_ok.reshape(n * t_len, k), mp)
-    return assemble_modes(terms, covs, weights, ends.join(more), mp)
-
-
-def _between_modes(assign: np.ndarray, flow: np.ndarray, k: int) -> np.ndarray:
-    """Sum component flows (N, T-1, M, M) into mode flows (N, T-1, K, K) by the components'
-    modes ``assign`` (N, T, M)."""
-    n, t1 = flow.shape[:2]
-    base = (np.arange(n * t1) * (k * k)).reshape(n, t1, 1, 1)
-    cell = base + assign[:, :-1, :, None] * k + assign[:, 1:, None, :]
-    out = np.bincount(cell.ravel(), weights=flow.ravel(), minlength=n * t1 * k * k)
-    return out.reshape(n, t1, k, k)
-
-
 def _track(mx: Mixtures, params: TrackingParams) -> TrajectoryBatch:
-    n, t_len, m = mx.shape
     plans = step_plans(
         mx.means,
         mx.covs,
@@ -225,46 +184,42 @@ def _track(mx: Mixtures, params: TrackingParams) -> TrajectoryBatch:
         params.gate_min_step,
         params.solver,
     )
-    ms = _all_modes(mx, plans.step, params)
-    k = ms.positions.shape[1]
-    pos = ms.positions.reshape(n, t_len, k, 2)
-    valid = ms.valid.reshape(n, t_len, k)
-    mass = ms.mass.reshape(n, t_len, k)
-    cov = ms.covariances.reshape(n, t_len, k, 3)
-    dominant = ms.dominant.reshape(n, t_len, k)
-    assign = ms.assignment.reshape(n, t_len, m)
-    between = _between_modes(assign, np.where(plans.allowed, plans.plan, 0.0), k)
+    return _modes_and_links(mx, plans, params)
 
-    rows = np.arange(n)[:, None]
-    cur = np.broadcast_to(np.arange(k), (n, k)).copy()
-    alive = valid[:, -1] & (mass[:, -1] > 0.0)
-    path = np.empty((n, t_len, k), dtype=np.intp)
-    path[:, -1] = cur
-    for t in range(t_len - 2, -1, -1):
-        inflow = np.take_along_axis(between[:, t], cur[:, None, :], axis=2)  # (N, K_t, K)
-        best = np.argmax(inflow, axis=1)
-        arrived = np.take_along_axis(inflow, best[:, None, :], axis=1)[:, 0] > 0.0
-        target = pos[rows, t + 1, cur]  # (N, K, 2)
-        guess = pos[:, t] + plans.step[:, t, None, :]  # (N, K_t, 2)
-        d2 = ((guess[:, :, None, :] - target[:, None, :, :]) ** 2).sum(-1)
-        nearest = np.argmin(np.where(valid[:, t, :, None], d2, np.inf), axis=1)
-        cur = np.where(arrived, best, nearest)
-        path[:, t] = cur
 
-    agent, slot = np.nonzero(alive)
-    prob = mass[agent, -1, slot]
-    order = np.lexsort((-prob, agent))
-    agent, slot, prob = agent[order], slot[order], prob[order]
-    idx = path[agent, :, slot]  # (Ktot, T)
-    steps = np.arange(t_len)
-    a2 = agent[:, None]
+def _modes_and_links(mx: Mixtures, plans: StepPlans, params: TrackingParams) -> TrajectoryBatch:
+    """The modes of every step and the trajectories through them, agent by agent
+    (``track_kernel.track_agents``)."""
+    n, t_len, m = mx.shape
+    terms = mixture_terms(mx.means, mx.covs, mx.weights)
+    if params.pair_seeds and m > 1:
+        extra = pair_midpoints(mx.means, mx.covs)
+    else:
+        extra = np.zeros((n, t_len, 0, 2))
+    rows = n * m  # at most M trajectories per agent: a mode of positive mass holds a component
+    out = TrajectoryBatch(
+        agent=np.empty(rows, dtype=np.intp),
+        probability=np.empty(rows),
+        positions=np.empty((rows, t_len, 2)),
+        covariances=np.empty((rows, t_len, 2, 2)),
+        components=np.empty((rows, t_len), dtype=np.intp),
+        members=np.empty((rows, t_len, m), dtype=bool),
+        n_agents=n,
+    )
+    mp = params.mode_params()
+    used = track_agents(
+        terms.mean, terms.prec, terms.logc, mx.covs, mx.weights, extra, plans.plan,
+        plans.allowed, plans.step, params.seed_previous, mp.tol, mp.max_iter, mp.accelerate,
+        mp.hessian_rtol, mp.merge_tol**2, SHORTCUT_SD**2, out.agent, out.probability,
+        out.positions, out.covariances, out.components, out.members,
+    )  # fmt: skip
     return TrajectoryBatch(
-        agent=agent,
-        probability=prob,
-        positions=pos[a2, steps, idx],
-        covariances=full2(cov[a2, steps, idx]),
-        components=dominant[a2, steps, idx],
-        members=assign[agent] == idx[:, :, None],
+        agent=out.agent[:used].copy(),
+        probability=out.probability[:used].copy(),
+        positions=out.positions[:used].copy(),
+        covariances=out.covariances[:used].copy(),
+        components=out.components[:used].copy(),
+        members=out.members[:used].copy(),
         n_agents=n,
     )
 
