@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench clean
+.PHONY: setup test lint demo bench results clean
 
 setup: $(STAMP)
 
@@ -24,6 +24,25 @@ test: setup lint
 
 demo: setup
 	$(BIN)/sammp-ext demo
+
+# docs/results.md: base and lane models on two SUMO scenarios, about 25 min of one CPU thread
+# per model (`make -j2 results` does both scenarios at once). Re-running resumes a killed
+# training run and skips what is done.
+RESULTS := merge ngsim-like
+results: $(foreach s,$(RESULTS),results/$(s)/evaluation.md)
+
+results/%/cache/manifest.json: configs/results/%.toml | setup
+	$(BIN)/sammp-ext simulate --config $< --out results/$*/simulation --quiet
+	$(BIN)/sammp-ext prepare --config $< --quiet
+
+results/%/evaluation.md: configs/results/%.toml results/%/cache/manifest.json
+	$(BIN)/sammp-ext train $< --out results/$*/runs/base --resume
+	$(BIN)/sammp-ext train $< --set model.lanes=true --out results/$*/runs/lane --resume
+	$(BIN)/sammp-ext evaluate results/$*/runs/base results/$*/runs/lane \
+		--data results/$*/cache --baseline cv --quiet > $@.tmp
+	$(BIN)/sammp-ext evaluate results/$*/runs/base results/$*/runs/lane \
+		--data results/$*/cache --baseline cv --group all --quiet >> $@.tmp
+	mv $@.tmp $@
 
 bench: setup
 	$(BIN)/python benchmarks/data_pipeline.py

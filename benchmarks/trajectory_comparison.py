@@ -11,6 +11,13 @@ that change branch with probability 0.1 per step (shuffled). Methods: OT mode tr
 (gated, and without the gate); the baselines (index identity, greedy nearest mean,
 Hungarian on W2) with all 6 chains, and with only their K most probable chains, K the
 number of OT trajectories of that agent (``@K``: the same number of guesses).
+
+With ``--run RUN --data CACHE`` it also scores the test forecasts of a trained run (the
+ego vehicles of the first ``--scenes`` test scenes whose 5 s future is complete), where the
+true modes are unknown: the same columns without the branch ones.
+
+    .venv/bin/python benchmarks/trajectory_comparison.py --agents 2000 --seed 0 \
+        --run results/merge/runs/lane --data results/merge/cache --scenes 4000
 """
 
 from __future__ import annotations
@@ -94,23 +101,54 @@ def evaluate(method: str, batch: TrajectoryBatch, data: SyntheticSet) -> Row:
     )
 
 
-def methods(data: SyntheticSet) -> dict[str, TrajectoryBatch]:
+def methods(mixtures: np.ndarray) -> dict[str, TrajectoryBatch]:
+    """Every method's trajectories of ``(N, T, M, 6)`` mixtures."""
     out = {
-        "OT modes (gate 1.5 m)": track_modes_batch(data.mixtures, progress=False),
+        "OT modes (gate 1.5 m)": track_modes_batch(mixtures, progress=False),
         "OT modes (no gate)": track_modes_batch(
-            data.mixtures, TrackingParams(gate_lateral=None), progress=False
+            mixtures, TrackingParams(gate_lateral=None), progress=False
         ),
     }
     k = out["OT modes (gate 1.5 m)"].counts
     for name in BASELINES:
-        chains = track_baseline(data.mixtures, name)
+        chains = track_baseline(mixtures, name)
         out[f"{name} (all 6)"] = chains
         out[f"{name} @K"] = top_k(chains, k)
     return out
 
 
-def markdown(rows: list[Row]) -> str:
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+def model_forecasts(run: Path, cache: Path, scenes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mixtures ``(N, T, M, 6)`` and realised futures ``(N, T, 2)`` [m] of the ego vehicles of
+    the first ``scenes`` test scenes of ``cache`` with a complete future, forecast by ``run``."""
+    import torch
+
+    from sammp_ext.data.dataset import SceneDataset, iter_batches
+    from sammp_ext.training.checkpoint import load_model
+    from sammp_ext.training.objective import forward
+
+    model, config = load_model(run)
+    dataset = SceneDataset(cache, "test", lanes=config.model.lanes, lanes_config=config.lanes)
+    mixtures, truths = [], []
+    with torch.no_grad():
+        for batch in iter_batches(dataset, 256, limit=-(-scenes // 256)):
+            ego = batch.fut_mask[:, 0].all(dim=1)
+            mixtures.append(forward(model, batch)[:, 0][ego].double().numpy())
+            truths.append(batch.fut[:, 0][ego].double().numpy())
+    return np.concatenate(mixtures), np.concatenate(truths)
+
+
+def model_rows(run: Path, cache: Path, scenes: int) -> list[Row]:
+    mixtures, truth = model_forecasts(run, cache, scenes)
+    rows = []
+    for name, batch in methods(mixtures).items():
+        s = score(batch, truth)
+        values = (s.min_ade, s.min_fde, s.miss, s.top_fde, s.switches, s.count)
+        rows.append(Row(name, tuple(float(np.mean(v)) for v in values)))
+    return rows
+
+
+def markdown(rows: list[Row], columns: tuple[str, ...] = COLUMNS) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
         cells = [f"{v:.2f}" if i != 2 else f"{v:.3f}" for i, v in enumerate(r.values)]
         lines.append(f"| {r.method} | " + " | ".join(cells) + " |")
@@ -183,11 +221,20 @@ def main() -> None:
     parser.add_argument(
         "--figure", type=Path, default=Path("docs/figures/trajectories_examples.png")
     )
+    parser.add_argument("--run", type=Path, help="a trained run to score on its test forecasts")
+    parser.add_argument("--data", type=Path, help="the run's scene cache")
+    parser.add_argument("--scenes", type=int, default=4000, help="test scenes of --run")
     args = parser.parse_args()
     print(f"`benchmarks/trajectory_comparison.py --agents {args.agents} --seed {args.seed}`\n")
+    if args.run is not None:
+        if args.data is None:
+            parser.error("--run needs --data")
+        print(f"### test forecasts of {args.run} (ego, complete 5 s futures)\n")
+        print(markdown(model_rows(args.run, args.data, args.scenes), COLUMNS[:7]))
+        print()
     for regime, options in REGIMES.items():
         data = synthetic_set(args.agents, seed=args.seed, **options)
-        results = methods(data)
+        results = methods(data.mixtures)
         print(f"### {regime}\n")
         print(markdown([evaluate(name, batch, data) for name, batch in results.items()]))
         print()

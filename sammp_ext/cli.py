@@ -183,7 +183,7 @@ def _demo(args: argparse.Namespace) -> int:
     from sammp_ext.demo import run_demo
 
     config = _config_from_args(args) if args.config or args.overrides else None
-    report = run_demo(args.out, config=config, progress=not args.quiet)
+    report = run_demo(args.out, config=config, jobs=args.jobs, progress=not args.quiet)
     print(report)
     return 0
 
@@ -315,6 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
+    p.add_argument(
+        "--jobs", type=int, default=2, help="models trained at a time, each in its own process"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_config_args(p)
     p.set_defaults(handler=_demo)

@@ -1,19 +1,34 @@
 """The main job end to end on the embedded default: simulated SUMO traffic.
 
 ``run_demo`` simulates the ``merge`` scenario, prepares the parquet cache, trains the tiny
-base and lane models, evaluates both against the CV baseline and returns a report naming
-every file it wrote. Each stage is skipped when its output is already there and up to date
-(a finished training run is reused, a killed one resumes), so re-running is cheap.
+base and lane models, evaluates both against the CV baseline, extracts the lane model's OT
+trajectories on the first test scenes, draws the figures (attention, forecast density,
+trajectories, training curves) and returns a report naming every file it wrote. Each stage
+is skipped when its output is already there and up to date (a finished training run is
+reused, a killed one resumes), so re-running is cheap.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from sammp_ext.config import Config, atomic_write_text, load_config, write_config
+from sammp_ext.data.dataset import SceneDataset, iter_batches
+from sammp_ext.data.prepare import prepare_from_config
+from sammp_ext.evaluation import evaluate, format_table
+from sammp_ext.plots.run import plot_run_curves, plot_scene
+from sammp_ext.simulation import simulate, simulation_is_current
+from sammp_ext.track import track_split
+from sammp_ext.training import train
+from sammp_ext.training.checkpoint import LAST
 
 DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "demo.toml"
+TRACKED_BATCHES = 20  # test batches of 256 scenes whose agents the demo tracks
+FIGURE_SCENE_POOL = 2000  # the figures show the busiest of the first test scenes
 
 
 def demo_config() -> Config:
@@ -21,13 +36,11 @@ def demo_config() -> Config:
     return load_config(DEMO_CONFIG)
 
 
-def run_demo(out: str | Path, *, config: Config | None = None, progress: bool = True) -> str:
-    """Run the demo into ``out`` and return its report (text)."""
-    from sammp_ext.data.prepare import prepare_from_config
-    from sammp_ext.evaluation import evaluate, format_table
-    from sammp_ext.simulation import simulate, simulation_is_current
-    from sammp_ext.training import train
-
+def run_demo(
+    out: str | Path, *, config: Config | None = None, jobs: int = 2, progress: bool = True
+) -> str:
+    """Run the demo into ``out`` and return its report (text). ``jobs`` = 2 trains the two
+    models at once, each in its own process (one torch thread each, ``train.threads``)."""
     out = Path(out)
     config = demo_config() if config is None else config
     sim_dir = out / "simulation"
@@ -47,21 +60,79 @@ def run_demo(out: str | Path, *, config: Config | None = None, progress: bool = 
     lines.append(prepared.summary())
     write_config(config, out)
 
-    runs = []
-    for name, lanes in (("base", False), ("lane", True)):
-        variant = config.replace(**{"model.lanes": lanes, "name": name})
-        trained = train(
-            variant, data=cache_dir, out=out / "runs" / name, resume=True, progress=progress
-        )
-        lines.append(f"training {name}: {trained.summary()}")
-        runs.append(trained.run_dir)
+    variants = [
+        config.replace(**{"model.lanes": lanes, "name": name})
+        for name, lanes in (("base", False), ("lane", True))
+    ]
+    runs = [out / "runs" / variant.name for variant in variants]
+    for summary in _train_all(variants, cache_dir, runs, jobs=jobs, progress=progress):
+        lines.append(f"training {summary}")
     scores = evaluate(runs, cache=cache_dir, split="test", baseline=True, progress=progress)
     table = format_table(scores)
     atomic_write_text(out / "evaluation.md", table + "\n")
     atomic_write_text(out / "evaluation.json", json.dumps(scores.as_json()) + "\n")
-    lines += ["", table]
+    lines += ["", table, ""]
+    base_run, lane_run = runs
+    trajectories = out / "trajectories.parquet"
+    if _up_to_date(trajectories, lane_run / LAST):
+        lines.append(f"trajectories: up to date in {trajectories} (reused)")
+    else:
+        track_split(
+            lane_run,
+            cache=cache_dir,
+            out=trajectories,
+            max_batches=TRACKED_BATCHES,
+            progress=progress,
+        )
+        lines.append(f"trajectories: lane model, first {TRACKED_BATCHES} x 256 test scenes")
+    lines.append(_draw_figures(out / "figures", base_run, lane_run, cache_dir))
     lines.append("")
     lines.append("files written:")
     for path in sorted(p for p in out.rglob("*") if p.is_file()):
         lines.append(f"  {path}")
     return "\n".join(lines)
+
+
+def _train_one(config: Config, cache: Path, run_dir: Path, progress: bool) -> str:
+    """Train (or finish, or reuse) one demo run; its one-line summary."""
+    return train(config, data=cache, out=run_dir, resume=True, progress=progress).summary()
+
+
+def _train_all(
+    variants: list[Config], cache: Path, runs: list[Path], *, jobs: int, progress: bool
+) -> list[str]:
+    """The summaries of training every variant into its run folder, ``jobs`` at a time (in
+    spawned processes, without progress bars, when more than one)."""
+    if jobs <= 1:
+        return [_train_one(c, cache, r, progress) for c, r in zip(variants, runs, strict=True)]
+    if progress:
+        names = " and ".join(r.name for r in runs)
+        print(
+            f"training {names} at once; progress in {runs[0].parent}/*/metrics.jsonl",
+            file=sys.stderr,
+        )
+    context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
+    with ProcessPoolExecutor(min(jobs, len(variants)), mp_context=context) as pool:
+        futures = [
+            pool.submit(_train_one, c, cache, r, False) for c, r in zip(variants, runs, strict=True)
+        ]
+        return [future.result() for future in futures]
+
+
+def _up_to_date(output: Path, source: Path) -> bool:
+    return output.is_file() and output.stat().st_mtime >= source.stat().st_mtime
+
+
+def busiest_scene(cache: Path, split: str = "test", pool: int = FIGURE_SCENE_POOL) -> int:
+    """Index of the scene with the most vehicles among the first ``pool`` of ``split``."""
+    batch = next(iter_batches(SceneDataset(cache, split), pool, limit=1))
+    return int(batch.agent_mask.sum(dim=1).argmax())
+
+
+def _draw_figures(folder: Path, base_run: Path, lane_run: Path, cache: Path) -> str:
+    """The paper's figures of the demo runs on the busiest early test scene."""
+    scene = busiest_scene(cache)
+    for kind, run in (("attention", lane_run), ("density", base_run), ("trajectories", lane_run)):
+        plot_scene(kind, run, folder / f"{kind}.png", cache=cache, scene=scene)
+    plot_run_curves([base_run, lane_run], folder / "training_curves.png")
+    return f"figures: test scene {scene} (attention, density, trajectories), training curves"
