@@ -39,9 +39,8 @@ results/%/evaluation.md: configs/results/%.toml results/%/cache/manifest.json
 	$(BIN)/sammp-ext train $< --out results/$*/runs/base --resume
 	$(BIN)/sammp-ext train $< --set model.lanes=true --out results/$*/runs/lane --resume
 	$(BIN)/sammp-ext evaluate results/$*/runs/base results/$*/runs/lane \
-		--data results/$*/cache --baseline cv --quiet > $@.tmp
-	$(BIN)/sammp-ext evaluate results/$*/runs/base results/$*/runs/lane \
-		--data results/$*/cache --baseline cv --group all --quiet >> $@.tmp
+		--data results/$*/cache --baseline cv --trajectories --group ego --group all \
+		--threads 1 --quiet > $@.tmp
 	mv $@.tmp $@
 
 bench: setup

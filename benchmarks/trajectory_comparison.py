@@ -13,8 +13,9 @@ Hungarian on W2) with all 6 chains, and with only their K most probable chains, 
 number of OT trajectories of that agent (``@K``: the same number of guesses).
 
 With ``--run RUN --data CACHE`` it also scores the test forecasts of a trained run (the
-ego vehicles of the first ``--scenes`` test scenes whose 5 s future is complete), where the
-true modes are unknown: the same columns without the branch ones.
+ego vehicles of the first ``--scenes`` test scenes, rounded up to whole batches of 256,
+whose 5 s future is complete), where the true modes are unknown: the same columns without
+the branch ones.
 
     .venv/bin/python benchmarks/trajectory_comparison.py --agents 2000 --seed 0 \
         --run results/merge/runs/lane --data results/merge/cache --scenes 4000

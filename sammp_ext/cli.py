@@ -91,11 +91,28 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_threads_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="torch CPU threads (0 = torch's default; 1 on a shared or small machine)",
+    )
+
+
+def _set_threads(args: argparse.Namespace) -> None:
+    if args.threads > 0:
+        import torch
+
+        torch.set_num_threads(args.threads)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     import json
 
     from sammp_ext.evaluation import evaluate, format_table
 
+    _set_threads(args)
     result = evaluate(
         args.runs,
         cache=args.data,
@@ -106,16 +123,20 @@ def _evaluate(args: argparse.Namespace) -> int:
         trajectories=args.trajectories,
         progress=not (args.quiet or args.json),
     )
+    groups = args.group or ["ego"]
     if args.json:
-        print(json.dumps(result.as_json(args.group)))
+        if len(groups) > 1:
+            raise SammpError("evaluate --json: give one --group (the JSON holds one group)")
+        print(json.dumps(result.as_json(groups[0])))
     else:
-        print(format_table(result, args.group))
+        print("\n\n".join(format_table(result, group) for group in groups))
     return 0
 
 
 def _track(args: argparse.Namespace) -> int:
     from sammp_ext.track import track_split
 
+    _set_threads(args)
     out = track_split(
         args.run,
         cache=args.data,
@@ -256,13 +277,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument("--baseline", choices=["cv"], default=None, help="add the CV Kalman row")
-    p.add_argument("--group", choices=["ego", "all"], default="ego", help="agents scored")
+    p.add_argument(
+        "--group",
+        choices=["ego", "all"],
+        action="append",
+        help="agents scored (default ego); repeat for both tables from one pass",
+    )
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda ...")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument(
         "--trajectories", action="store_true", help="also score the runs' OT-tracked trajectories"
     )
+    _add_threads_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_evaluate)
 
@@ -273,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output .parquet file")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda ...")
+    _add_threads_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_track)
 

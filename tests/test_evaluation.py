@@ -119,6 +119,18 @@ def test_cli_json_and_table(trained: tuple[Path, Path], capsys: pytest.CaptureFi
     assert main(["evaluate", "--data", str(cache), "--baseline", "cv", "--quiet"]) == 0
     table = capsys.readouterr().out
     assert "| MNLL | cv |" in table and "| RMSE (m) | cv |" in table and "small" not in table
+    args = ["evaluate", "--data", str(cache), "--baseline", "cv", "--quiet"]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert main([*args, "--group", "ego", "--group", "all", "--threads", "1"]) == 0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(threads)
+    both = capsys.readouterr().out
+    assert "ego vehicle" in both and "all agents" in both and both.count("| MNLL | cv |") == 2
+    assert main([*args, "--group", "ego", "--group", "all", "--json"]) == 2
+    assert "give one --group" in capsys.readouterr().err
 
 
 def test_format_table_layout(trained: tuple[Path, Path]) -> None:

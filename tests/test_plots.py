@@ -29,6 +29,7 @@ from sammp_ext.plots import (
     plot_trajectories,
 )
 from sammp_ext.training.metrics_log import METRICS, read_metrics
+from sammp_ext.trajectories import Trajectories
 from tests.small_run import small_run
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -210,3 +211,31 @@ def test_figures_of_a_run(run: tuple[Path, Path], tmp_path: Path) -> None:
         plot_scene("density", run_dir, tmp_path / "x.png", cache=cache, scene=100000)
     with pytest.raises(DataError, match="no metrics.jsonl"):
         plot_run_curves([cache], tmp_path / "x.png")
+
+
+def test_trajectories_of_almost_no_mass_are_left_out_of_the_view(
+    run: tuple[Path, Path], forecaster: Forecaster, tmp_path: Path, monkeypatch
+) -> None:
+    import sammp_ext.plots.trajectories as module
+
+    batch = SceneDataset(run[1], "test", lanes=True, lanes_config=forecaster.config.lanes)[0]
+    scene = Scene.from_batch(batch)
+    real = forecaster.predict_batch(batch).trajectories[0]
+    far = real.positions[:1] + np.array([500.0, 900.0])  # far off the road
+    stray = Trajectories(
+        probability=np.concatenate([real.probability * (1 - 1e-4), [1e-4]]),
+        positions=np.concatenate([real.positions, far]),
+        covariances=np.concatenate([real.covariances, real.covariances[:1]]),
+        components=np.concatenate([real.components, real.components[:1]]),
+        members=np.concatenate([real.members, real.members[:1]]),
+    )
+    figures = []
+    monkeypatch.setattr(module, "save_png", lambda fig, out, dpi: figures.append(fig) or out)
+    plot_trajectories(stray, scene, tmp_path / "t.png")
+    plot_trajectories(stray, scene, tmp_path / "t.png", min_p=0.0)
+    kept, everything = (fig.axes[0] for fig in figures)
+    # The view's horizontal axis is y along the road: the stray trajectory ends at +900 m.
+    assert max(kept.get_xlim()) < real.positions[..., 1].max() + 200
+    assert max(everything.get_xlim()) > far[..., 1].max()
+    assert "(1 of p < 0.005 not drawn)" in kept.get_title()
+    assert "not drawn" not in everything.get_title()

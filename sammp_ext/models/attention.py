@@ -64,6 +64,28 @@ class MultiHeadSelfAttention(nn.Module):
         chunks = y.chunk(parts, dim=-1)  # chunk, not select: one concatenation in backward
         return [c.unflatten(-1, (self.heads, -1)).transpose(-2, -3) for c in chunks]
 
+    def _logits(
+        self,
+        x: torch.Tensor,
+        mask: torch.Tensor,
+        ext: torch.Tensor | None,
+        ext_mask: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """Masked logits and values ``(..., heads, S, S)``, ``(..., heads, S, d_k)`` of the
+        vehicles, and of the external elements (None without them)."""
+        scale = self.qkv_scale  # 1 / sqrt(d_k) on the query rows, folded into the weights
+        q, k, v = self._split(
+            F.linear(x, self.qkv.weight * scale[:, None], self.qkv.bias * scale), 3
+        )
+        logits = _mask_keys(q @ k.transpose(-1, -2), mask)
+        if ext is None or self.kv_ext is None or ext.shape[-2] == 0:
+            return logits, v, None, None
+        k_ext, v_ext = self._split(self.kv_ext(ext), 2)
+        logits_ext = q @ k_ext.transpose(-1, -2)
+        if ext_mask is not None:
+            logits_ext = _mask_keys(logits_ext, ext_mask)
+        return logits, v, logits_ext, v_ext
+
     def forward(
         self,
         x: torch.Tensor,
@@ -78,17 +100,7 @@ class MultiHeadSelfAttention(nn.Module):
         ext_mask: ``(..., L)`` bool (None: all real).
         Returns ``(..., S, D)``.
         """
-        scale = self.qkv_scale  # 1 / sqrt(d_k) on the query rows, folded into the weights
-        q, k, v = self._split(
-            F.linear(x, self.qkv.weight * scale[:, None], self.qkv.bias * scale), 3
-        )
-        logits = _mask_keys(q @ k.transpose(-1, -2), mask)
-        logits_ext = v_ext = None
-        if ext is not None and self.kv_ext is not None and ext.shape[-2] > 0:
-            k_ext, v_ext = self._split(self.kv_ext(ext), 2)
-            logits_ext = q @ k_ext.transpose(-1, -2)
-            if ext_mask is not None:
-                logits_ext = _mask_keys(logits_ext, ext_mask)
+        logits, v, logits_ext, v_ext = self._logits(x, mask, ext, ext_mask)
         # Shift by the row maximum (a constant per row: no gradient); rows with no key at all
         # keep -inf logits, exp() = 0 everywhere. In place: the logits are not needed again.
         with torch.no_grad():
@@ -123,15 +135,7 @@ class MultiHeadSelfAttention(nn.Module):
         j (j < S) or on external element ``j - S`` (L = 0 without externals). Masked keys get
         0; a row sums to 1, or is all 0 for a query without any key.
         """
-        scale = self.qkv_scale
-        q, k, _ = self._split(
-            F.linear(x, self.qkv.weight * scale[:, None], self.qkv.bias * scale), 3
-        )
-        logits = _mask_keys(q @ k.transpose(-1, -2), mask)
-        if ext is not None and self.kv_ext is not None and ext.shape[-2] > 0:
-            k_ext, _ = self._split(self.kv_ext(ext), 2)
-            logits_ext = q @ k_ext.transpose(-1, -2)
-            if ext_mask is not None:
-                logits_ext = _mask_keys(logits_ext, ext_mask)
+        logits, _, logits_ext, _ = self._logits(x, mask, ext, ext_mask)
+        if logits_ext is not None:
             logits = torch.cat([logits, logits_ext], dim=-1)
         return torch.softmax(logits, dim=-1).nan_to_num(0.0)  # all -inf rows: NaN -> 0

@@ -57,11 +57,12 @@ def density_grid(
     return np.exp(out).reshape(gx.shape)
 
 
-def _reach(mixture: np.ndarray) -> np.ndarray:
-    """World points (K, 2) the figure must show: the means of components of weight >= 1e-3,
-    +- 2 sd capped at ``_REACH_CAP_M`` (a poorly fit wide component would span kilometres)."""
+def _reach(mixture: np.ndarray, min_weight: float) -> np.ndarray:
+    """World points (K, 2) the figure must show: the means of components of weight >=
+    ``min_weight`` at their step, +- 2 sd capped at ``_REACH_CAP_M`` (a poorly fit wide
+    component would span kilometres)."""
     mx = validate_mixtures(mixture)
-    heavy = mx.weights[0] >= 1e-3
+    heavy = mx.weights[0] >= min_weight
     sd = np.sqrt(np.stack([mx.covs[0, ..., 0], mx.covs[0, ..., 2]], axis=-1))[heavy]
     spread = np.minimum(2.0 * sd, _REACH_CAP_M)
     means = mx.means[0][heavy]
@@ -77,6 +78,7 @@ def plot_density(
     steps: Sequence[int] | None = None,
     resolution_m: float = 0.25,
     decades: float = 5.0,
+    min_weight: float = 0.01,
     figsize: tuple[float, float] | None = None,
     dpi: int = 100,
     title: str | None = None,
@@ -84,9 +86,11 @@ def plot_density(
     """Draw vehicle ``vehicle``'s (default: the ego) forecast density over ``scene`` into
     ``out`` (PNG): ``mixture`` ``(T, M, 6)`` in the scene's frame; log10 colour scale over
     ``decades`` decades below the maximum; the vehicle's history and true future on top.
+    The view spans the scene and the components of weight >= ``min_weight`` (components the
+    model hardly uses can wander off the road; inside the view they are drawn all the same).
     Default size: 14 inches wide, as high as the view's aspect needs (``strip_size``)."""
     vehicle = scene.ego if vehicle is None else vehicle
-    u0, u1, v0, v1 = scene.bounds(_reach(mixture), lanes=False)
+    u0, u1, v0, v1 = scene.bounds(_reach(mixture, min_weight), lanes=False)
     resolution_m = max(resolution_m, (u1 - u0) / _MAX_CELLS, (v1 - v0) / _MAX_CELLS)
     ys = np.arange(u0, u1 + resolution_m, resolution_m)  # along the road: horizontal
     xs = np.arange(v0, v1 + resolution_m, resolution_m)

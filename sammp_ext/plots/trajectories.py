@@ -54,15 +54,19 @@ def plot_trajectories(
     vehicle: int | None = None,
     figsize: tuple[float, float] | None = None,
     ellipse_min_p: float = 0.05,
+    min_p: float = 0.005,
     dpi: int = 100,
     title: str | None = None,
 ) -> Path:
     """Draw vehicle ``vehicle``'s (default: the ego) ``trajectories`` (positions in the
     scene's frame) over ``scene`` into ``out`` (PNG), most probable on top; 1-sd ellipses
-    of trajectories of probability >= ``ellipse_min_p`` at their last step. Default size:
-    14 inches wide, as high as the view's aspect needs (``strip_size``)."""
+    of trajectories of probability >= ``ellipse_min_p`` at their last step. Trajectories of
+    probability below ``min_p`` are left out (the title says how many): modes of almost no
+    mass follow components the model does not use, and can run far off the road. Default
+    size: 14 inches wide, as high as the view's aspect needs (``strip_size``)."""
     vehicle = scene.ego if vehicle is None else vehicle
-    pos, prob = trajectories.positions, trajectories.probability
+    shown = np.flatnonzero(trajectories.probability >= min_p)
+    pos, prob = trajectories.positions[shown], trajectories.probability[shown]
     widths, alphas = line_style(prob)
     norm = Normalize(0.0, 1.0)
     mappable = ScalarMappable(norm=norm, cmap=_CMAP)
@@ -84,17 +88,19 @@ def plot_trajectories(
         if prob[k] >= ellipse_min_p:
             ax.add_patch(_ellipse(uv[-1], trajectories.covariances[k, -1], color, alphas[k]))
         ax.annotate(
-            f"#{k} p={prob[k]:.2f}", uv[-1], xytext=(5, 0), textcoords="offset points",
+            f"#{shown[k]} p={prob[k]:.2f}", uv[-1], xytext=(5, 0), textcoords="offset points",
             fontsize=7, color="black", va="center", zorder=8,
             bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7, "lw": 0},
         )  # fmt: skip
     ax.legend(loc="upper left", fontsize=8)
     fig.colorbar(mappable, ax=ax, label="trajectory probability", fraction=0.03, pad=0.01)
     vid = int(scene.vehicle_id[vehicle])
+    left_out = len(trajectories.probability) - len(shown)
+    hidden = f" ({left_out} of p < {min_p:g} not drawn)" if left_out else ""
     ax.set_title(
         title
-        or f"{scene.name}: {len(prob)} OT trajectories of vehicle {vid} "
-        "(width and colour by probability; 1-sd ellipse at the last step)",
+        or f"{scene.name}: {len(prob)} OT trajectories of vehicle {vid}{hidden}; "
+        "width and colour by probability",
         fontsize=TITLE_SIZE,
     )
     return save_png(fig, out, dpi)
