@@ -224,8 +224,10 @@ def _config_reference(args: argparse.Namespace) -> int:
 DEMO_HELP = """\
 Runs the main job on the embedded default (simulated SUMO traffic, configs/demo.toml):
 simulate the `merge` scenario, prepare the parquet cache, train the tiny base and lane
-models, evaluate both against the CV baseline, and report every file written. Re-running
-reuses what is done (finished runs are kept, killed ones resume).
+models (at once, --jobs 2), evaluate both against the CV baseline, extract the lane
+model's OT trajectories, draw the figures (attention, density, trajectories, training
+curves) and report every file written. Re-running reuses what is done (finished runs are
+kept, killed ones resume).
 
 To run the same on real NGSIM: download the six US-101 / I-80 "vehicle trajectory data"
 text files (see docs/data.md) into one folder, then
@@ -234,6 +236,8 @@ text files (see docs/data.md) into one folder, then
   sammp-ext train configs/base.toml --data cache/ngsim --out runs/ngsim-base
   sammp-ext train configs/lane.toml --data cache/ngsim --out runs/ngsim-lane
   sammp-ext evaluate runs/ngsim-base runs/ngsim-lane --data cache/ngsim --baseline cv
+  sammp-ext track runs/ngsim-lane --data cache/ngsim --out ngsim-trajectories.parquet
+  sammp-ext plot attention runs/ngsim-lane --data cache/ngsim --scene 0 --out attention.png
 """
 
 

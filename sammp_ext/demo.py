@@ -24,7 +24,7 @@ from sammp_ext.plots.run import plot_run_curves, plot_scene
 from sammp_ext.simulation import simulate, simulation_is_current
 from sammp_ext.track import track_split
 from sammp_ext.training import train
-from sammp_ext.training.checkpoint import LAST
+from sammp_ext.training.checkpoint import LAST, load_checkpoint
 
 DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "demo.toml"
 TRACKED_BATCHES = 20  # test batches of 256 scenes whose agents the demo tracks
@@ -67,10 +67,16 @@ def run_demo(
     runs = [out / "runs" / variant.name for variant in variants]
     for summary in _train_all(variants, cache_dir, runs, jobs=jobs, progress=progress):
         lines.append(f"training {summary}")
-    scores = evaluate(runs, cache=cache_dir, split="test", baseline=True, progress=progress)
-    table = format_table(scores)
-    atomic_write_text(out / "evaluation.md", table + "\n")
-    atomic_write_text(out / "evaluation.json", json.dumps(scores.as_json()) + "\n")
+    evaluation = out / "evaluation.md"
+    sources = [cache_dir / "manifest.json", *(run / LAST for run in runs)]
+    if _up_to_date(evaluation, *sources) and _up_to_date(out / "evaluation.json", *sources):
+        table = evaluation.read_text().rstrip("\n")
+        lines.append(f"evaluation: up to date in {evaluation} (reused)")
+    else:
+        scores = evaluate(runs, cache=cache_dir, split="test", baseline=True, progress=progress)
+        table = format_table(scores)
+        atomic_write_text(out / "evaluation.json", json.dumps(scores.as_json()) + "\n")
+        atomic_write_text(evaluation, table + "\n")
     lines += ["", table, ""]
     base_run, lane_run = runs
     trajectories = out / "trajectories.parquet"
@@ -102,25 +108,37 @@ def _train_all(
     variants: list[Config], cache: Path, runs: list[Path], *, jobs: int, progress: bool
 ) -> list[str]:
     """The summaries of training every variant into its run folder, ``jobs`` at a time (in
-    spawned processes, without progress bars, when more than one)."""
-    if jobs <= 1:
-        return [_train_one(c, cache, r, progress) for c, r in zip(variants, runs, strict=True)]
-    if progress:
-        names = " and ".join(r.name for r in runs)
-        print(
-            f"training {names} at once; progress in {runs[0].parent}/*/metrics.jsonl",
-            file=sys.stderr,
-        )
-    context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
-    with ProcessPoolExecutor(min(jobs, len(variants)), mp_context=context) as pool:
-        futures = [
-            pool.submit(_train_one, c, cache, r, False) for c, r in zip(variants, runs, strict=True)
-        ]
-        return [future.result() for future in futures]
+    spawned processes, without progress bars, when more than one). Finished runs are only
+    checked against their config, here."""
+    pairs = list(zip(variants, runs, strict=True))
+    summaries = {
+        r: f"{_train_one(c, cache, r, False)} (reused)" for c, r in pairs if _finished(c, r)
+    }
+    todo = [(c, r) for c, r in pairs if r not in summaries]
+    if jobs <= 1 or len(todo) <= 1:
+        summaries.update({r: _train_one(c, cache, r, progress) for c, r in todo})
+    else:
+        if progress:
+            names = " and ".join(r.name for _, r in todo)
+            print(
+                f"training {names} at once; progress in {runs[0].parent}/*/metrics.jsonl",
+                file=sys.stderr,
+            )
+        context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
+        with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=context) as pool:
+            futures = {r: pool.submit(_train_one, c, cache, r, False) for c, r in todo}
+            summaries.update({r: future.result() for r, future in futures.items()})
+    return [summaries[r] for r in runs]
 
 
-def _up_to_date(output: Path, source: Path) -> bool:
-    return output.is_file() and output.stat().st_mtime >= source.stat().st_mtime
+def _finished(config: Config, run_dir: Path) -> bool:
+    last = run_dir / LAST
+    return last.is_file() and load_checkpoint(last).epoch >= config.train.epochs
+
+
+def _up_to_date(output: Path, *sources: Path) -> bool:
+    """``output`` exists and is not older than any of ``sources``."""
+    return output.is_file() and all(output.stat().st_mtime >= s.stat().st_mtime for s in sources)
 
 
 def busiest_scene(cache: Path, split: str = "test", pool: int = FIGURE_SCENE_POOL) -> int:

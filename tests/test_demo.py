@@ -62,10 +62,13 @@ def test_second_run_reuses_everything(
     def refuse(*args: object, **kwargs: object) -> None:
         raise AssertionError("a finished stage ran again")
 
-    for stage in ("simulate", "track_split"):
+    for stage in ("simulate", "track_split", "evaluate"):
         monkeypatch.setattr(demo_module, stage, refuse)
     again = run_demo(out, config=demo_module.load_config(out / "config.toml"), progress=False)
     assert "simulation: up to date" in again and "trajectories: up to date" in again
+    assert "evaluation: up to date" in again
+    training = [line for line in again.splitlines() if line.startswith("training ")]
+    assert len(training) == 2 and all(line.endswith("(reused)") for line in training)
     assert again.split("files written:")[1] == first.split("files written:")[1]
 
 
