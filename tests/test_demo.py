@@ -69,6 +69,7 @@ def test_second_run_reuses_everything(
     assert "evaluation: up to date" in again
     training = [line for line in again.splitlines() if line.startswith("training ")]
     assert len(training) == 2 and all(line.endswith("(reused)") for line in training)
+    assert not any("agent-samples/s" in line for line in training)  # nothing trained now
     assert again.split("files written:")[1] == first.split("files written:")[1]
 
 

@@ -81,10 +81,11 @@ class TrainResult:
         def fmt(v: float | None) -> str:
             return "n/a" if v is None else f"{v:.4f}"
 
+        # A run found finished trains nothing in this session: no rate to give.
+        rate = f" ({self.samples_per_s:.0f} agent-samples/s)" if self.samples_per_s > 0 else ""
         return (
-            f"{self.run_dir}: {self.epochs} epochs, {self.steps} steps in {self.elapsed_s:.1f} s "
-            f"({self.samples_per_s:.0f} agent-samples/s); validation MNLL last "
-            f"{fmt(self.val_mnll)}, best {fmt(self.best_val_mnll)}"
+            f"{self.run_dir}: {self.epochs} epochs, {self.steps} steps in {self.elapsed_s:.1f} s"
+            f"{rate}; validation MNLL last {fmt(self.val_mnll)}, best {fmt(self.best_val_mnll)}"
         )
 
 
