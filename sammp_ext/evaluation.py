@@ -169,9 +169,13 @@ def evaluate(
         ):
             indices = np.arange(scenes, scenes + len(batch))
             scenes += len(batch)
+            on_device = batch.to(torch_device)  # once for every model without lanes
             for name, (model, _) in models.items():
-                inputs = lane_sets[name].__getitems__(indices) if name in lane_sets else batch
-                mixture = forward(model, inputs.to(torch_device))
+                if name in lane_sets:
+                    inputs = lane_sets[name].__getitems__(indices).to(torch_device)
+                else:
+                    inputs = on_device
+                mixture = forward(model, inputs)
                 accs[name].update(
                     mixture.cpu(), batch.fut, batch.fut_mask, batch.agent_mask, batch.ego_index
                 )
