@@ -60,6 +60,33 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from sammp_ext.simulation.calibrate import calibrate
+    from sammp_ext.stats import load_recordings_for_stats, traffic_stats
+
+    config = _config_from_args(
+        args,
+        **{"simulation.scenario": args.scenario, "simulation.seconds": args.seconds},
+    )
+    recordings = load_recordings_for_stats(
+        args.real, source=args.real_source, hz=args.real_hz, units=args.real_units
+    )
+    real = traffic_stats(recordings, lane_width_m=config.lanes.lane_width_m, name=str(args.real))
+    result = calibrate(
+        config.simulation,
+        real,
+        args.out,
+        trials=args.trials,
+        thin=args.thin,
+        lane_width_m=config.lanes.lane_width_m,
+        jobs=args.jobs,
+        seed=args.seed,
+        progress=not args.quiet,
+    )
+    print(result.summary())
+    return 0
+
+
 def _prepare(args: argparse.Namespace) -> int:
     from sammp_ext.data.prepare import prepare_from_config
 
@@ -70,11 +97,48 @@ def _prepare(args: argparse.Namespace) -> int:
             "data.raw": None if args.raw is None else str(args.raw),
             "data.cache": None if args.out is None else str(args.out),
             "data.lanes_dir": None if args.lanes_dir is None else str(args.lanes_dir),
+            "data.hz": args.hz,
+            "data.units": args.units,
         },
     )
+    given = [f for f, v in (("--hz", args.hz), ("--units", args.units)) if v is not None]
+    if given and config.data.source != "tracks":
+        raise SammpError(
+            f"{' and '.join(given)}: options of --source tracks only "
+            f"(data.source is {config.data.source!r})"
+        )
     result = prepare_from_config(config, force=args.force, progress=not args.quiet)
     print(result.message)
     print(result.summary())
+    return 0
+
+
+def _stats(args: argparse.Namespace) -> int:
+    import json
+
+    from sammp_ext.stats.report import run_stats
+
+    config = _config_from_args(
+        args, **{"data.source": args.source, "data.hz": args.hz, "data.units": args.units}
+    )
+    result = run_stats(
+        config,
+        args.data,
+        against=args.against,
+        against_source=args.against_source,
+        thin=args.thin,
+        against_thin=args.against_thin,
+        lane_source=args.lanes,
+        band_origin=args.band_origin,
+        seed=args.seed,
+        out=args.out,
+    )
+    if args.json:
+        print(json.dumps(result.as_json(), indent=2))
+    else:
+        print(result.table())
+        if result.files:
+            print("wrote " + ", ".join(str(f) for f in result.files))
     return 0
 
 
@@ -82,7 +146,8 @@ def _train(args: argparse.Namespace) -> int:
     from sammp_ext.config import load_config
     from sammp_ext.training import train
 
-    config = load_config(args.config, args.overrides)
+    init = [] if args.init is None else [("train.init", str(args.init))]
+    config = load_config(args.config, [*args.overrides, *init])
     result = train(
         config, data=args.data, out=args.out, resume=args.resume, progress=not args.quiet
     )
@@ -157,6 +222,15 @@ def _ablate(args: argparse.Namespace) -> int:
     result = run_ablation(ablation, out=args.out, jobs=args.jobs, progress=not args.quiet)
     print(result.summary())
     return 1 if result.failures else 0
+
+
+def _transfer(args: argparse.Namespace) -> int:
+    from sammp_ext.experiments.transfer import load_transfer, run_transfer
+
+    result = run_transfer(load_transfer(args.file), jobs=args.jobs, progress=not args.quiet)
+    print(result.table)
+    print("\nwrote " + ", ".join(str(p) for p in result.files))
+    return 0
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -249,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="simulate a built-in SUMO scenario")
-    p.add_argument("--scenario", choices=["ngsim-like", "merge", "curve"], default=None)
+    p.add_argument("--scenario", choices=["ngsim-like", "merge", "curve", "us101"], default=None)
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds recorded")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -257,21 +331,80 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.set_defaults(handler=_simulate)
 
+    p = sub.add_parser(
+        "calibrate", help="search a scenario's SUMO parameters to match real traffic (optuna)"
+    )
+    p.add_argument("--scenario", choices=["ngsim-like", "merge", "curve", "us101"], default=None)
+    p.add_argument("--real", type=Path, required=True, help="real data: a cache or raw source")
+    p.add_argument("--real-source", choices=["ngsim", "deo-mat", "sumo", "tracks"], default=None)
+    p.add_argument("--real-hz", type=float, default=None, help="frame rate of a tracks file")
+    p.add_argument("--real-units", choices=["m", "ft"], default=None)
+    p.add_argument("--trials", type=int, required=True, help="completed trials wanted (>= 1)")
+    p.add_argument("--out", type=Path, required=True, help="calibrated config file (.toml)")
+    p.add_argument(
+        "--thin", type=int, default=1, help="keep 1 simulated vehicle in K (as the real sample)"
+    )
+    p.add_argument("--seconds", type=float, default=None, help="simulated seconds per trial")
+    p.add_argument("--jobs", type=int, default=1, help="trials at a time")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampler and the thinning")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_config_args(p)
+    p.set_defaults(handler=_calibrate)
+
     p = sub.add_parser("prepare", help="raw data -> parquet scene cache")
     p.add_argument("--source", choices=["ngsim", "deo-mat", "sumo", "tracks"], default=None)
     p.add_argument("--raw", type=Path, default=None, help="raw file or folder")
     p.add_argument("--out", type=Path, default=None, help="cache folder")
     p.add_argument("--lanes-dir", type=Path, default=None, help="NGSIM CAD lane files folder")
+    p.add_argument(
+        "--hz", type=float, default=None, help="tracks: frame rate of the file [Hz] (data.hz)"
+    )
+    p.add_argument(
+        "--units", choices=["m", "ft"], default=None, help="tracks: units of the file (data.units)"
+    )
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
     p.set_defaults(handler=_prepare)
+
+    sources = ["ngsim", "deo-mat", "sumo", "tracks"]
+    p = sub.add_parser(
+        "stats", help="traffic statistics of a dataset, or two compared (docs/stats.md)"
+    )
+    p.add_argument("data", type=Path, help="scene cache folder, or raw data read by --source")
+    p.add_argument("--against", type=Path, default=None, help="a second dataset to compare to")
+    p.add_argument("--source", choices=sources, default=None, help="reader of DATA (data.source)")
+    p.add_argument("--against-source", choices=sources, default=None, help="default: --source")
+    p.add_argument("--hz", type=float, default=None, help="tracks: frame rate [Hz] (data.hz)")
+    p.add_argument("--units", choices=["m", "ft"], default=None, help="tracks: units (data.units)")
+    p.add_argument("--thin", type=int, default=1, help="keep one vehicle of DATA in THIN")
+    p.add_argument("--against-thin", type=int, default=1, help="keep one of OTHER in THIN")
+    p.add_argument("--seed", type=int, default=0, help="seed of the thinning")
+    p.add_argument("--lanes", choices=["auto", "data", "bands"], default="auto", help="lane ids")
+    p.add_argument(
+        "--band-origin",
+        default="min",
+        metavar="min|fit|METRES",
+        help="left border of band 1 (width lanes.lane_width_m): smallest x, fitted, or given",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON instead of the tables")
+    p.add_argument("--out", type=Path, default=None, help="write stats.json, .md, .png here")
+    _add_config_args(p)
+    p.set_defaults(handler=_stats)
 
     p = sub.add_parser("train", help="train a model from a config file")
     p.add_argument("config", type=Path, help="TOML config, e.g. configs/tiny.toml")
     p.add_argument("--data", type=Path, default=None, help="scene cache (default: data.cache)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: train.out/NAME)")
     p.add_argument("--resume", action="store_true", help="continue from the run's last.pt")
+    p.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="fine-tune: a new run starts from this run folder's or checkpoint's weights "
+        "(train.init; a run resumed from its last.pt ignores it)",
+    )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_train)
@@ -339,6 +472,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_ablate)
+
+    p = sub.add_parser(
+        "transfer",
+        help="simulation-to-real experiment: sim, real, sim + fine-tune, seeds, intervals",
+    )
+    p.add_argument("file", type=Path, help="e.g. configs/results/real_us101.toml")
+    p.add_argument("--jobs", type=int, default=2, help="runs trained at a time")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(handler=_transfer)
 
     p = sub.add_parser(
         "demo",

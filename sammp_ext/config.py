@@ -4,7 +4,9 @@ One dataclass per section (``[data]``, ``[scenes]``, ``[lanes]``, ``[simulation]
 ``[model]``, ``[train]``). An unknown section or key, a wrong type or a missing required
 value is a ``ConfigError`` naming the file, the key and what was expected.
 ``--set section.key=value`` overrides any key (the value is read as a TOML literal, or as
-a bare string). Every output folder gets the fully resolved config (``write_config``).
+a bare string). A file may start with ``include = "other.toml"`` (relative to it): the other
+file's values apply beneath its own, e.g. a calibrated ``[simulation]`` shared by configs.
+Every output folder gets the fully resolved config (``write_config``).
 
 ``docs/config.md`` is generated from these dataclasses (``config_reference``), so the
 field comments below are the documentation: keep them one line each.
@@ -61,6 +63,7 @@ class LanesConfig:
 
     assign: Literal["auto", "data", "centerlines", "bands"] = "auto"  # how lane ids are found
     lane_width_m: float = 3.7  # width of the lateral bands when lanes come from bands
+    estimate_centerlines: bool = False  # recordings without lanes get centerlines from tracks
     behind_m: float = 30.0  # lane window starts this far behind the ego along the lane
     ahead_m: float = 70.0  # ... and ends this far ahead
     points: int = 20  # points per lane window (P)
@@ -72,7 +75,7 @@ class LanesConfig:
 class SimulationConfig:
     """A SUMO scenario: `sammp-ext simulate` and `make demo` read this section."""
 
-    scenario: Literal["ngsim-like", "merge", "curve"] = "ngsim-like"  # built-in scenario
+    scenario: Literal["ngsim-like", "merge", "curve", "us101"] = "ngsim-like"  # built-in scenario
     seconds: float = 600.0  # simulated time after warm-up [s]
     warmup_s: float = 60.0  # time simulated before recording starts [s]
     seed: int = 0  # SUMO's random seed; the output is deterministic for a seed
@@ -80,7 +83,14 @@ class SimulationConfig:
     ramp_demand_veh_h: float = 400.0  # inflow of the on-ramp [veh/h]
     truck_fraction: float = 0.08  # share of trucks in the demand
     speed_factor_dev: float = 0.1  # driver heterogeneity: std of the desired-speed factor
-    sigma: float = 0.5  # Krauss driver imperfection in [0, 1]
+    speed_factor_mean: float = 1.0  # mean desired speed as a share of the speed limit
+    car_follow_model: Literal["Krauss", "IDM"] = "Krauss"  # SUMO car-following model
+    sigma: float = 0.5  # driver imperfection in [0, 1] (Krauss: random braking; IDM: noise)
+    tau: float = 1.0  # desired time headway [s] (SUMO's tau)
+    accel: float = 2.6  # cars' maximum acceleration [m/s^2] (trucks keep 1.1)
+    decel: float = 4.5  # cars' comfortable deceleration [m/s^2] (trucks keep 4.0)
+    bottleneck_speed_m_s: float = 0.0  # us101: speed limit downstream of the area (0 = none)
+    demand_levels: tuple[float, ...] = ()  # demand multipliers, one SUMO run each (docs/sumo.md)
     lane_change_duration_s: float = 3.0  # duration of a lane change (continuous lateral motion)
     lc_strategic: float = 1.0  # SUMO lcStrategic: eagerness for route-bound lane changes
     lc_cooperative: float = 1.0  # SUMO lcCooperative: willingness to let others merge
@@ -124,6 +134,7 @@ class TrainConfig:
     num_workers: int = 0  # DataLoader worker processes
     threads: int = 0  # CPU threads per process for torch (0 = torch's default)
     log_every: int = 50  # steps between metrics.jsonl lines
+    init: str = ""  # fine-tune: start from this run folder (best.pt, else last.pt) or checkpoint
 
 
 SECTIONS: dict[str, type] = {
@@ -290,17 +301,40 @@ def load_config(path: str | Path | None, overrides: Iterable[Override] = ()) -> 
         _apply_overrides(raw, pairs, "<command line>")
         return from_dict(raw, "<command line>")
     path = Path(path)
+    raw = _read_toml(path, ())
+    raw.setdefault("name", path.stem)
+    _apply_overrides(raw, pairs, f"{path}")
+    return from_dict(raw, str(path))
+
+
+def _read_toml(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """A config file's tables, with those of the file its ``include`` names (a path
+    relative to it) underneath: the including file's keys win, section by section."""
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config file: {exc.strerror}") from exc
+        where = f" (included by {chain[-1]})" if chain else ""
+        raise ConfigError(f"{path}{where}: cannot read config file: {exc.strerror}") from exc
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
-    raw.setdefault("name", path.stem)
-    _apply_overrides(raw, pairs, f"{path}")
-    return from_dict(raw, str(path))
+    include = raw.pop("include", None)
+    if include is None:
+        return raw
+    if not isinstance(include, str):
+        raise ConfigError(f"{path}: include: expected a path (string), got {include!r}")
+    base_path = (path.parent / include).resolve()
+    if base_path in (*chain, path.resolve()):
+        raise ConfigError(f"{path}: include {include!r} includes itself (a cycle)")
+    merged = _read_toml(base_path, (*chain, path.resolve()))
+    merged.pop("name", None)  # a run is named after the file it was asked for
+    for key, value in raw.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    return merged
 
 
 def to_dict(config: Config) -> dict[str, Any]:
@@ -324,11 +358,15 @@ def _toml_value(value: Any) -> str:
     raise TypeError(f"cannot write {value!r} as TOML")
 
 
-def dumps(config: Config) -> str:
-    """The config as TOML text that ``load_config`` reads back to an equal Config."""
+def dumps(config: Config, sections: Iterable[str] | None = None) -> str:
+    """The config as TOML text that ``load_config`` reads back to an equal Config; with
+    ``sections``, only those (the others take their defaults when read back)."""
     raw = to_dict(config)
     lines = [f"name = {_toml_value(raw.pop('name'))}"]
+    keep = set(SECTIONS if sections is None else sections)
     for section, values in raw.items():
+        if section not in keep:
+            continue
         lines.append(f"\n[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
     return "\n".join(lines) + "\n"

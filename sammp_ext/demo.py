@@ -11,9 +11,6 @@ reused, a killed one resumes), so re-running is cheap.
 from __future__ import annotations
 
 import json
-import multiprocessing
-import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from sammp_ext.config import Config, atomic_write_text, load_config, write_config
@@ -23,8 +20,8 @@ from sammp_ext.evaluation import evaluate, format_table
 from sammp_ext.plots.run import plot_run_curves, plot_scene
 from sammp_ext.simulation import simulate, simulation_is_current
 from sammp_ext.track import track_split
-from sammp_ext.training import train
-from sammp_ext.training.checkpoint import LAST, load_checkpoint
+from sammp_ext.training.checkpoint import LAST
+from sammp_ext.training.parallel import train_runs
 
 DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "demo.toml"
 TRACKED_BATCHES = 20  # test batches of 256 scenes whose agents the demo tracks
@@ -65,7 +62,8 @@ def run_demo(
         for name, lanes in (("base", False), ("lane", True))
     ]
     runs = [out / "runs" / variant.name for variant in variants]
-    for summary in _train_all(variants, cache_dir, runs, jobs=jobs, progress=progress):
+    jobs_list = [(c, cache_dir, r) for c, r in zip(variants, runs, strict=True)]
+    for summary in train_runs(jobs_list, jobs=jobs, progress=progress):
         lines.append(f"training {summary}")
     evaluation = out / "evaluation.md"
     sources = [cache_dir / "manifest.json", *(run / LAST for run in runs)]
@@ -97,43 +95,6 @@ def run_demo(
     for path in sorted(p for p in out.rglob("*") if p.is_file()):
         lines.append(f"  {path}")
     return "\n".join(lines)
-
-
-def _train_one(config: Config, cache: Path, run_dir: Path, progress: bool) -> str:
-    """Train (or finish, or reuse) one demo run; its one-line summary."""
-    return train(config, data=cache, out=run_dir, resume=True, progress=progress).summary()
-
-
-def _train_all(
-    variants: list[Config], cache: Path, runs: list[Path], *, jobs: int, progress: bool
-) -> list[str]:
-    """The summaries of training every variant into its run folder, ``jobs`` at a time (in
-    spawned processes, without progress bars, when more than one). Finished runs are only
-    checked against their config, here."""
-    pairs = list(zip(variants, runs, strict=True))
-    summaries = {
-        r: f"{_train_one(c, cache, r, False)} (reused)" for c, r in pairs if _finished(c, r)
-    }
-    todo = [(c, r) for c, r in pairs if r not in summaries]
-    if jobs <= 1 or len(todo) <= 1:
-        summaries.update({r: _train_one(c, cache, r, progress) for c, r in todo})
-    else:
-        if progress:
-            names = " and ".join(r.name for _, r in todo)
-            print(
-                f"training {names} at once; progress in {runs[0].parent}/*/metrics.jsonl",
-                file=sys.stderr,
-            )
-        context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
-        with ProcessPoolExecutor(min(jobs, len(todo)), mp_context=context) as pool:
-            futures = {r: pool.submit(_train_one, c, cache, r, False) for c, r in todo}
-            summaries.update({r: future.result() for r, future in futures.items()})
-    return [summaries[r] for r in runs]
-
-
-def _finished(config: Config, run_dir: Path) -> bool:
-    last = run_dir / LAST
-    return last.is_file() and load_checkpoint(last).epoch >= config.train.epochs
 
 
 def _up_to_date(output: Path, *sources: Path) -> bool:

@@ -111,3 +111,31 @@ def test_reference_lists_every_key() -> None:
             assert f"| `{f.name}` |" in text
     assert "required" in text  # data.source has no default
     assert dumps(config).startswith('name = "default"')
+
+
+def test_include_puts_another_file_beneath(tmp_path: Path) -> None:
+    (tmp_path / "shared").mkdir()
+    (tmp_path / "shared" / "sim.toml").write_text(
+        'name = "sim"\n[data]\nsource = "sumo"\n[simulation]\nscenario = "us101"\nsigma = 0.3\n'
+        "tau = 1.5\n"
+    )
+    path = _write(tmp_path, 'include = "shared/sim.toml"\n[simulation]\nsigma = 0.7\n')
+    config = load_config(path, ["simulation.tau=1.2"])
+    assert config.name == "exp"  # named after the file asked for, not the included one
+    assert config.data.source == "sumo" and config.simulation.scenario == "us101"
+    assert config.simulation.sigma == 0.7  # the including file wins
+    assert config.simulation.tau == 1.2  # and --set over both
+    assert "include" not in dumps(config)  # the written config is resolved
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('include = "missing.toml"\n', r"missing\.toml \(included by .*exp\.toml\)"),
+        ('include = "exp.toml"\n', "includes itself"),
+        ("include = 3\n", "include: expected a path"),
+    ],
+)
+def test_bad_include_is_a_clear_error(tmp_path: Path, text: str, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        load_config(_write(tmp_path, text))

@@ -13,6 +13,7 @@ import hashlib
 import inspect
 import io
 import json
+import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ import pyarrow as pa
 from tqdm import tqdm
 
 import sammp_ext
+from lanes.estimate import estimate_centerlines
 from lanes.window import LaneWindows
 from sammp_ext.config import Config, LanesConfig, ScenesConfig, write_config
 from sammp_ext.data.cache import (
@@ -290,6 +292,12 @@ def _add_recording(
 ) -> dict[str, Any]:
     """Scenes of one recording appended to the cache; its manifest entry."""
     built = build_scenes(recording, scenes, lanes)
+    if lanes.estimate_centerlines and not recording.centerlines:
+        # the lane variant gets lanes on data that has none (a tracker's output, the shared
+        # NGSIM subset): per lane id, the median lateral position along the road
+        x, y = built.xy[:, 0], built.xy[:, 1]
+        found = estimate_centerlines(x, y, built.lane, built.vehicle_id, built.frame)
+        recording = dataclasses.replace(recording, centerlines=tuple(found))
     counts = lane_counts(recording, built, lanes)
     build.add(index, recording, built, counts)
     vehicles = built.vehicles_per_scene()
@@ -339,7 +347,10 @@ def prepare_from_config(
     options: dict[str, Any] = {}
     sources = [raw]
     if kind == "tracks":
-        options = {"hz": config.data.hz, "units": config.data.units}
+        hz = config.data.hz
+        if not (math.isfinite(hz) and hz > 0):
+            raise ConfigError(f"data.hz (--hz): expected a frame rate > 0 [Hz], got {hz!r}")
+        options = {"hz": hz, "units": config.data.units}
     elif kind == "ngsim" and config.data.lanes_dir:
         options = {"lanes_dir": config.data.lanes_dir}
         sources.append(Path(config.data.lanes_dir))  # its CAD files are inputs too

@@ -48,10 +48,14 @@ def routes_xml(scenario: Scenario, config: SimulationConfig) -> ET.Element:
     root = ET.Element("routes")
     dist = ET.SubElement(root, "vTypeDistribution", id="traffic")
     share = {"car": 1.0 - config.truck_fraction, "truck": config.truck_fraction}
+    mean = _g(config.speed_factor_mean)
     speed_factor = (
-        f"normc(1,{_g(config.speed_factor_dev)},0.2,2)" if config.speed_factor_dev > 0 else "1"
+        f"normc({mean},{_g(config.speed_factor_dev)},0.2,2)"
+        if config.speed_factor_dev > 0
+        else mean
     )
     for vt in VEHICLE_TYPES:
+        car = vt.id == "car"
         ET.SubElement(
             dist,
             "vType",
@@ -60,11 +64,12 @@ def routes_xml(scenario: Scenario, config: SimulationConfig) -> ET.Element:
             length=_g(vt.length),
             width=_g(vt.width),
             maxSpeed=_g(vt.max_speed),
-            accel=_g(vt.accel),
-            decel=_g(vt.decel),
+            accel=_g(config.accel if car else vt.accel),
+            decel=_g(config.decel if car else vt.decel),
             minGap=_g(vt.min_gap),
-            carFollowModel="Krauss",
+            carFollowModel=config.car_follow_model,
             sigma=_g(config.sigma),
+            tau=_g(config.tau),
             speedFactor=speed_factor,
             laneChangeModel="LC2013",
             lcStrategic=_g(config.lc_strategic),

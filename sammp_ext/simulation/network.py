@@ -9,7 +9,7 @@ from pathlib import Path
 
 from lanes.sumo_net import LANE_ID_PARAM
 from sammp_ext.simulation.binaries import SumoError, find_binary, sumo_env
-from sammp_ext.simulation.scenarios import LANE_WIDTH_M, Scenario
+from sammp_ext.simulation.scenarios import Scenario
 from sammp_ext.simulation.xml_files import write_xml
 
 NET_FILE = "network.net.xml"
@@ -32,7 +32,7 @@ def plain_xml(scenario: Scenario) -> dict[str, ET.Element]:
             "to": e.end,
             "numLanes": str(len(e.lanes)),
             "speed": _fmt(e.speed),
-            "width": _fmt(LANE_WIDTH_M),
+            "width": _fmt(scenario.lane_width_m),
             "spreadType": "right",
             "shape": " ".join(f"{_fmt(x)},{_fmt(y)}" for x, y in e.shape),
         }

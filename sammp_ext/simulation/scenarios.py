@@ -58,6 +58,11 @@ class Scenario:
     entries: tuple[Entry, ...]
     reference_lane: int  # road lane id whose centerline is the reference line
     lane_roles: dict[int, str]  # road lane id -> what it is (documentation, simulation.json)
+    lane_width_m: float = LANE_WIDTH_M
+    # y range recorded (as NGSIM's study area); None: the whole network
+    study_area: tuple[float, float] | None = None
+    # the edge whose speed limit is `simulation.bottleneck_speed_m_s` (a downstream queue)
+    bottleneck_edge: str | None = None
 
     def edge(self, edge_id: str) -> Edge:
         return next(e for e in self.edges if e.id == edge_id)
@@ -224,4 +229,89 @@ def curve() -> Scenario:
     )
 
 
-SCENARIOS = {"ngsim-like": ngsim_like, "merge": merge, "curve": curve}
+# US-101 study area (NGSIM, Hollywood Freeway): lanes 3.5 m apart, the left border 0.45 m
+# right of Local_X = 0 (both measured on the lateral peaks of the shared real tracks:
+# lane centres at 2.2, 5.7, 9.2, 12.65, 16.1 m). The auxiliary lane is 442 m long and starts
+# 101 m after the main lanes begin in the CAD drawing (centerlines101.txt, 741 m long),
+# taken as the 640 m study area centred in it: the Ventura on-ramp joins at y = 50 m, the
+# Cahuenga off-ramp leaves at y = 492 m.
+US101_LANE_WIDTH_M = 3.5
+US101_LEFT_BORDER_M = 0.45
+US101_LENGTH_M = 640.0
+US101_AUX_START_M = 50.0
+US101_AUX_END_M = 492.0
+US101_APPROACH_M = 150.0  # unrecorded road upstream: vehicles enter the study area moving
+US101_EXIT_M = 250.0  # unrecorded road downstream, with the bottleneck's speed limit
+
+
+def us101() -> Scenario:
+    """The NGSIM US-101 study area: 640 m, 5 main lanes, the auxiliary lane (6) from the
+    Ventura on-ramp (7) to the Cahuenga off-ramp (8); an unrecorded approach upstream and a
+    downstream exit whose speed limit (the bottleneck) backs congestion up into the area."""
+    w, x0 = US101_LANE_WIDTH_M, US101_LEFT_BORDER_M
+    main, weave = (1, 2, 3, 4, 5), (1, 2, 3, 4, 5, 6)
+    x_aux = x0 + 5 * w
+    y_in, y_a, y_b = -US101_APPROACH_M, US101_AUX_START_M, US101_AUX_END_M
+    y_end, y_exit = US101_LENGTH_M, US101_LENGTH_M + US101_EXIT_M
+    ramp_x = x_aux + 10.0
+    edges = (
+        Edge("main_in", "A", "B", main, _straight(y_in, y_a, x0), 29.0),
+        Edge("onramp", "R", "B", (7,), _ramp(ramp_x, x_aux, y_in, y_a, y_a - 40.0), 20.0),
+        Edge("weave", "B", "C", weave, _straight(y_a, y_b, x0), 29.0),
+        Edge("main_out", "C", "D", main, _straight(y_b, y_end, x0), 29.0),
+        Edge("exit", "D", "E", main, _straight(y_end, y_exit, x0), 29.0),
+        Edge(
+            "offramp",
+            "C",
+            "F",
+            (8,),
+            tuple(reversed(_ramp(ramp_x, x_aux, y_b + 150.0, y_b, y_b + 40.0))),
+            20.0,
+        ),
+    )
+    through = ("main_in", "weave", "main_out", "exit")
+    return Scenario(
+        name="us101",
+        nodes={
+            "A": (x0, y_in),
+            "R": (ramp_x, y_in),
+            "B": (x0, y_a),
+            "C": (x0, y_b),
+            "D": (x0, y_end),
+            "E": (x0, y_exit),
+            "F": (ramp_x, y_b + 150.0),
+        },
+        edges=edges,
+        links=(
+            Link("main_in", "weave", _same(main)),
+            Link("onramp", "weave", ((7, 6),)),
+            Link("weave", "main_out", _same(main)),
+            Link("weave", "offramp", ((6, 8),)),
+            Link("main_out", "exit", _same(main)),
+        ),
+        entries=(
+            Entry(
+                "main_in",
+                True,
+                ((through, 0.9), (("main_in", "weave", "offramp"), 0.1)),
+            ),
+            Entry(
+                "onramp",
+                False,
+                ((("onramp", *through[1:]), 0.7), (("onramp", "weave", "offramp"), 0.3)),
+            ),
+        ),
+        reference_lane=3,
+        lane_roles={
+            **{k: "main" for k in main},
+            6: "auxiliary (Ventura on-ramp to Cahuenga off-ramp)",
+            7: "on-ramp (Ventura Boulevard)",
+            8: "off-ramp (Cahuenga Boulevard)",
+        },
+        lane_width_m=w,
+        study_area=(0.0, US101_LENGTH_M),
+        bottleneck_edge="exit",
+    )
+
+
+SCENARIOS = {"ngsim-like": ngsim_like, "merge": merge, "curve": curve, "us101": us101}

@@ -18,6 +18,7 @@ from typing import Any
 
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+from tqdm import tqdm
 
 from sammp_ext.config import SimulationConfig, atomic_write_text
 from sammp_ext.errors import ConfigError
@@ -32,10 +33,11 @@ from sammp_ext.simulation.run import (
     run_sumo,
     sumo_arguments,
 )
-from sammp_ext.simulation.scenarios import LANE_WIDTH_M, SCENARIOS, Scenario
+from sammp_ext.simulation.scenarios import SCENARIOS, Scenario
 
 INFO_FILE = "simulation.json"
 INFO_FORMAT = "sammp-ext-sumo/1"
+SET_FORMAT = "sammp-ext-sumo-set/1"  # several runs (demand levels), one subfolder each
 
 
 @dataclass(frozen=True)
@@ -49,11 +51,13 @@ class SimulationResult:
     rows: int  # FCD rows (vehicle x frame) after the warm-up
     vehicles: int  # distinct vehicles in the FCD
     sumo_version: str
-    sumo_s: float  # wall time of the SUMO run [s]
+    sumo_s: float  # wall time of the SUMO run(s) [s]
+    runs: tuple[Path, ...] = ()  # a set of demand levels: each run's folder (net/fcd: the first)
 
     def summary(self) -> str:
+        runs = f" in {len(self.runs)} runs" if self.runs else ""
         return (
-            f"SUMO {self.sumo_version}: {self.rows:,} rows, {self.vehicles:,} vehicles "
+            f"SUMO {self.sumo_version}: {self.rows:,} rows, {self.vehicles:,} vehicles{runs} "
             f"in {self.sumo_s:.1f} s, written to {self.out}/"
         )
 
@@ -65,8 +69,37 @@ def simulation_is_current(config: SimulationConfig, out: Path) -> bool:
         recorded = json.loads(info.read_text())
     except (OSError, ValueError):
         return False
-    files_there = all((Path(out) / name).is_file() for name in (NET_FILE, FCD_FILE))
-    return files_there and recorded.get("config") == dataclasses.asdict(config)
+    if recorded.get("config") != _as_dict(config):
+        return False
+    if config.demand_levels:
+        return all(
+            simulation_is_current(level_config, Path(out) / name)
+            for name, level_config in level_runs(config)
+        )
+    return all((Path(out) / name).is_file() for name in (NET_FILE, FCD_FILE))
+
+
+def _as_dict(config: SimulationConfig) -> dict[str, Any]:
+    """The config as JSON stores it (tuples as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def level_runs(config: SimulationConfig) -> list[tuple[str, SimulationConfig]]:
+    """The runs of a set of demand levels: (subfolder, config of that run). Level k scales
+    both demands and uses seed ``seed + k``, so the levels are independent draws."""
+    return [
+        (
+            f"demand-{level:g}",
+            dataclasses.replace(
+                config,
+                demand_veh_h_lane=config.demand_veh_h_lane * level,
+                ramp_demand_veh_h=config.ramp_demand_veh_h * level,
+                seed=config.seed + k,
+                demand_levels=(),
+            ),
+        )
+        for k, level in enumerate(config.demand_levels)
+    ]
 
 
 def check_config(config: SimulationConfig) -> Scenario:
@@ -85,6 +118,11 @@ def check_config(config: SimulationConfig) -> Scenario:
         ("truck_fraction", 0 <= config.truck_fraction <= 1, "in [0, 1]"),
         ("speed_factor_dev", config.speed_factor_dev >= 0, ">= 0"),
         ("sigma", 0 <= config.sigma <= 1, "in [0, 1]"),
+        ("speed_factor_mean", 0.2 <= config.speed_factor_mean <= 2, "in [0.2, 2]"),
+        ("tau", config.tau > 0, "> 0"),
+        ("accel", config.accel > 0, "> 0"),
+        ("decel", config.decel > 0, "> 0"),
+        ("bottleneck_speed_m_s", config.bottleneck_speed_m_s >= 0, ">= 0"),
         ("lane_change_duration_s", config.lane_change_duration_s >= 0, ">= 0"),
         ("lc_strategic", config.lc_strategic >= 0, ">= 0"),
         ("lc_cooperative", 0 <= config.lc_cooperative <= 1, "in [0, 1]"),
@@ -97,6 +135,24 @@ def check_config(config: SimulationConfig) -> Scenario:
                 f"simulation.{key}: expected a finite value {expected}, "
                 f"got {getattr(config, key)!r}"
             )
+    levels = config.demand_levels
+    if any(not (math.isfinite(v) and v > 0) for v in levels) or len(set(levels)) < len(levels):
+        raise ConfigError(
+            f"simulation.demand_levels: expected distinct finite multipliers > 0, got {levels!r}"
+        )
+    if config.bottleneck_speed_m_s > 0:
+        if scenario.bottleneck_edge is None:
+            raise ConfigError(
+                f"simulation.bottleneck_speed_m_s: scenario {config.scenario!r} has no "
+                "bottleneck; expected 0"
+            )
+        edges = tuple(
+            dataclasses.replace(e, speed=config.bottleneck_speed_m_s)
+            if e.id == scenario.bottleneck_edge
+            else e
+            for e in scenario.edges
+        )
+        scenario = dataclasses.replace(scenario, edges=edges)
     has_ramp = any(not entry.main for entry in scenario.entries)
     if config.demand_veh_h_lane == 0 and (config.ramp_demand_veh_h == 0 or not has_ramp):
         raise ConfigError(
@@ -109,12 +165,64 @@ def check_config(config: SimulationConfig) -> Scenario:
 def simulate(config: SimulationConfig, out: Path, *, progress: bool = True) -> SimulationResult:
     """Build the scenario's network and demand, run SUMO, write ``out`` (created if needed).
 
-    Deterministic: the same config (seed included) gives the same ``fcd.parquet``.
+    With ``demand_levels``, one run per level into ``out/demand-<level>/`` (``level_runs``)
+    and a ``simulation.json`` listing them: one folder that ``read_sumo`` reads as one
+    recording per level, from free flow to jam. Deterministic: the same config (seed
+    included) gives the same ``fcd.parquet`` files.
     """
-    scenario = check_config(config)
+    check_config(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / INFO_FILE).unlink(missing_ok=True)  # a folder without it is not a finished run
+    if not config.demand_levels:
+        return _simulate_one(config, out, progress=progress)
+    results = []
+    for name, level_config in tqdm(
+        level_runs(config), desc="demand levels", unit="run", disable=not progress, leave=False
+    ):
+        if simulation_is_current(level_config, out / name):  # a killed set resumes
+            results.append(_finished(level_config, out / name))
+        else:
+            results.append(_simulate_one(level_config, out / name, progress=progress))
+    info = {
+        "format": SET_FORMAT,
+        "config": _as_dict(config),
+        "runs": [r.out.name for r in results],
+    }
+    atomic_write_text(out / INFO_FILE, json.dumps(info, indent=2) + "\n")
+    first = results[0]
+    return SimulationResult(
+        out=out,
+        net_file=first.net_file,
+        fcd_file=first.fcd_file,
+        info_file=out / INFO_FILE,
+        rows=sum(r.rows for r in results),
+        vehicles=sum(r.vehicles for r in results),
+        sumo_version=first.sumo_version,
+        sumo_s=sum(r.sumo_s for r in results),
+        runs=tuple(r.out for r in results),
+    )
+
+
+def _finished(config: SimulationConfig, out: Path) -> SimulationResult:
+    """The result of a run already in ``out`` (``simulation_is_current``)."""
+    info = json.loads((out / INFO_FILE).read_text())
+    return SimulationResult(
+        out=out,
+        net_file=out / NET_FILE,
+        fcd_file=out / FCD_FILE,
+        info_file=out / INFO_FILE,
+        rows=int(info["counts"]["rows"]),
+        vehicles=int(info["counts"]["vehicles"]),
+        sumo_version=str(info["sumo_version"]),
+        sumo_s=float(info["sumo_s"]),
+    )
+
+
+def _simulate_one(config: SimulationConfig, out: Path, *, progress: bool) -> SimulationResult:
+    scenario = check_config(config)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / INFO_FILE).unlink(missing_ok=True)
     version = sumo_version()
     net = build_network(scenario, out)
     routes = write_routes(scenario, config, out)
@@ -125,13 +233,14 @@ def simulate(config: SimulationConfig, out: Path, *, progress: bool = True) -> S
     rows, vehicles = len(ids), int(pc.count_distinct(ids).as_py())
     info: dict[str, Any] = {
         "format": INFO_FORMAT,
-        "config": dataclasses.asdict(config),
+        "config": _as_dict(config),
         "sumo_version": version,
         "hz": round(1 / STEP_S),
         "files": {"net": NET_FILE, "routes": ROUTES_FILE, "fcd": FCD_FILE},
         "scenario": {
             "name": scenario.name,
-            "lane_width_m": LANE_WIDTH_M,
+            "lane_width_m": scenario.lane_width_m,
+            "study_area": None if scenario.study_area is None else list(scenario.study_area),
             "reference_lane": scenario.reference_lane,
             "lane_roles": {str(k): v for k, v in sorted(scenario.lane_roles.items())},
         },

@@ -36,8 +36,13 @@ RESUMABLE_CHANGES = frozenset(
         "train.threads",
         "train.log_every",
         "train.max_val_batches",
+        "train.init",  # the weights come from the checkpoint; the run keeps its own init
     }
 )
+# [model] keys a fine-tuned run (train.init) may set apart from the run it starts from: they
+# change neither the parameters' shapes nor what the weights compute. Any other difference
+# (the kind, sizes, heads, layers, input scale) is refused.
+INIT_FREE_MODEL_KEYS = frozenset({"model.dropout", "model.sigma_min", "model.most_probable"})
 # Sections that define the experiment a resumed run continues ([data] holds paths only).
 RESUME_SECTIONS = ("model", "train", "scenes", "lanes")
 
@@ -212,6 +217,26 @@ def check_resumable(checkpoint: Checkpoint, config: Config) -> None:
     ]
     if diffs:
         raise _mismatch(checkpoint, "the config of the run to resume", diffs)
+
+
+def check_init(checkpoint: Checkpoint, config: ModelConfig, run_dir: str | Path) -> None:
+    """Refuse to start the run ``run_dir`` of model ``config`` from ``checkpoint``'s weights
+    (``train.init``) unless kind and architecture agree (all but INIT_FREE_MODEL_KEYS)."""
+    init, this = asdict(checkpoint.config.model), asdict(config)
+    diffs = [
+        f"model.{key}: init {init.get(key)!r}, this run {this.get(key)!r}"
+        for key in sorted(set(init) | set(this))
+        if init.get(key) != this.get(key) and f"model.{key}" not in INIT_FREE_MODEL_KEYS
+    ]
+    if checkpoint.model_kind != model_kind(config):
+        diffs.insert(
+            0, f"model kind: init {checkpoint.model_kind!r}, this run {model_kind(config)!r}"
+        )
+    if diffs:
+        raise CheckpointMismatch(
+            f"train.init: the model of {checkpoint.path} does not match the model of the run "
+            f"{run_dir}: " + "; ".join(diffs)
+        )
 
 
 def load_state(model: nn.Module, checkpoint: Checkpoint) -> None:

@@ -6,7 +6,9 @@ of lowest validation MNLL). ``train.batch_size`` is the global batch: under ``to
 each of the N processes takes 1/N of every batch and the gradients are averaged (DDP).
 The loss of a step is the NLL summed over the valid future steps of all real vehicles of the
 global batch divided by their global count, so N processes take the same steps as one.
-A resumed run (``resume=True``) reaches the same weights as an uninterrupted one.
+A resumed run (``resume=True``) reaches the same weights as an uninterrupted one. A new run
+with ``train.init`` (fine-tuning) starts from another run's weights, with a fresh optimiser
+and learning-rate schedule.
 """
 
 from __future__ import annotations
@@ -31,7 +33,11 @@ from sammp_ext.training.checkpoint import (
     BEST,
     LAST,
     Checkpoint,
+    CheckpointError,
+    CheckpointMismatch,
+    check_init,
     check_resumable,
+    checkpoint_of_run,
     load_checkpoint,
     load_state,
     save_checkpoint,
@@ -157,16 +163,86 @@ def _find_resume_point(run_dir: Path, config: Config, resume: bool) -> Checkpoin
     return checkpoint
 
 
+@dataclass(frozen=True)
+class _Start:
+    """Where a run starts: the checkpoint to resume; else the weights of ``train.init`` and the
+    checkpoint file they come from; else nothing (fresh weights)."""
+
+    checkpoint: Checkpoint | None = None
+    init_state: dict[str, torch.Tensor] | None = None
+    init_path: str = ""
+
+
+def _init_checkpoint_path(init: str) -> Path:
+    """The checkpoint file ``train.init`` names: a file, or a run folder's best.pt / last.pt."""
+    path = Path(init)
+    if not path.exists():
+        raise CheckpointError(f"train.init: {path}: no run folder or checkpoint file there")
+    try:
+        return checkpoint_of_run(path)
+    except CheckpointError as exc:
+        raise CheckpointError(f"train.init: {exc}") from exc
+
+
+def _init_weights(config: Config, run_dir: Path) -> tuple[dict[str, torch.Tensor], str]:
+    """The weights a fine-tuned run starts from, checked against its model, and their file."""
+    path = _init_checkpoint_path(config.train.init)
+    try:
+        checkpoint = load_checkpoint(path)
+    except CheckpointError as exc:
+        raise CheckpointError(f"train.init: {exc}") from exc
+    check_init(checkpoint, config.model, run_dir)
+    return checkpoint.model_state, str(path)
+
+
+def _find_start(run_dir: Path, config: Config, resume: bool) -> _Start:
+    """Resuming wins over ``train.init``: a run folder holding ``last.pt`` continues from it
+    (with ``resume``), whatever ``train.init`` says; the run keeps the init it started from."""
+    checkpoint = _find_resume_point(run_dir, config, resume)
+    init = config.train.init
+    if checkpoint is not None:
+        started_from = checkpoint.config.train.init
+        try:
+            same = bool(init) and str(_init_checkpoint_path(init)) == started_from
+        except CheckpointError:
+            same = False
+        if init and not same:
+            print(
+                f"sammp-ext train: resuming {run_dir / LAST}; train.init {init!r} is not used "
+                f"(the run started from {started_from or 'fresh weights'})",
+                file=sys.stderr,
+            )
+        return _Start(checkpoint=checkpoint)
+    if init:
+        state, path = _init_weights(config, run_dir)
+        return _Start(init_state=state, init_path=path)
+    return _Start()
+
+
 class _Run:
     """The state of one training run in this process."""
 
     def __init__(
-        self, config: Config, ctx: DistContext, run_dir: Path, progress: bool, n_train: int
+        self,
+        config: Config,
+        ctx: DistContext,
+        run_dir: Path,
+        progress: bool,
+        n_train: int,
+        init_state: dict[str, torch.Tensor] | None = None,
     ) -> None:
         self.config, self.ctx, self.run_dir, self.progress = config, ctx, run_dir, progress
         tc = config.train
         seed_all(tc.seed)
         self.model = build_model(config.model, n_pred=config.scenes.future).to(ctx.device)
+        if init_state is not None:  # fine-tuning: every rank loads, before the DDP wrapper
+            try:
+                self.model.load_state_dict(init_state)
+            except RuntimeError as exc:
+                raise CheckpointMismatch(
+                    f"train.init: the weights of {tc.init} do not fit the model of the run "
+                    f"{run_dir}: {exc}"
+                ) from exc
         seed_all(derive_seed(tc.seed, _SEED_DROPOUT, ctx.rank))
         self.net: nn.Module = self.model
         if ctx.distributed:
@@ -353,6 +429,7 @@ def train(
     data: Path | None = None,
     out: Path | None = None,
     resume: bool = False,
+    init: str | Path | None = None,
     progress: bool = True,
 ) -> TrainResult:
     """Train the model of ``config`` on the scene cache ``data`` (default ``data.cache``) into
@@ -360,28 +437,41 @@ def train(
 
     Under ``torchrun`` every process calls this; rank 0 alone writes files. ``resume``
     continues from ``out/last.pt`` (a new run when there is none); without it an existing
-    run folder is refused. Raises TrainingDiverged on a non-finite loss, CheckpointMismatch
-    when the checkpoint to resume belongs to another model or config.
+    run folder is refused. ``init`` (default ``train.init``) fine-tunes: a new run starts from
+    the weights of that run folder (its best.pt, else last.pt) or checkpoint file, with a
+    fresh optimiser and schedule; a run that is resumed ignores it. Raises TrainingDiverged on
+    a non-finite loss, CheckpointMismatch when the checkpoint to resume or to start from
+    belongs to another model (or, to resume, another config), CheckpointError when it is
+    missing or unreadable.
     """
     cache = Path(data) if data is not None else Path(config.data.cache)
     run_dir = Path(out) if out is not None else Path(config.train.out) / config.name
-    config = config.replace(**{"data.cache": str(cache)})
+    overrides: dict[str, str] = {"data.cache": str(cache)}
+    if init is not None:
+        overrides["train.init"] = str(init)
+    config = config.replace(**overrides)
     if config.train.threads > 0:
         # Small models on a loaded CPU: spinning thread pools can cost 10x (see docs/training.md)
         torch.set_num_threads(config.train.threads)
     with distributed(config.train.device) as ctx:
-        # Rank 0 reads the run folder; the others get what it found (or its error).
-        found: tuple[Checkpoint | None, SammpError | None] = (None, None)
+        # Rank 0 reads the run folder and the init checkpoint; the others get what it found
+        # (or its error), so that only node 0 needs them.
+        found: tuple[_Start, SammpError | None] = (_Start(), None)
         if ctx.is_main:
             try:
-                found = (_find_resume_point(run_dir, config, resume), None)
+                found = (_find_start(run_dir, config, resume), None)
             except SammpError as exc:
-                found = (None, exc)
-        checkpoint, error = ctx.broadcast_object(found)
+                found = (_Start(), exc)
+        start, error = ctx.broadcast_object(found)
         if error is not None:
             raise error
+        checkpoint = start.checkpoint
+        if checkpoint is not None:  # a resumed run records the init it started from
+            config = config.replace(**{"train.init": checkpoint.config.train.init})
+        elif start.init_path:  # the checkpoint file actually used
+            config = config.replace(**{"train.init": start.init_path})
         train_set, val_set = _open_datasets(cache, config)
-        run = _Run(config, ctx, run_dir, progress, len(train_set))
+        run = _Run(config, ctx, run_dir, progress, len(train_set), start.init_state)
         if checkpoint is not None:
             run.restore(checkpoint)
         log = MetricsLog(

@@ -32,7 +32,7 @@ from sammp_ext.data.schema import Recording, make_tracks_table
 from sammp_ext.errors import DataError
 from sammp_ext.simulation.noise import position_noise
 from sammp_ext.simulation.run import FCD_COLUMNS
-from sammp_ext.simulation.simulate import INFO_FILE, INFO_FORMAT
+from sammp_ext.simulation.simulate import INFO_FILE, INFO_FORMAT, SET_FORMAT
 
 
 def _key(info: dict[str, Any], path: Path, *keys: str) -> Any:
@@ -54,8 +54,10 @@ def _read_info(folder: Path) -> dict[str, Any]:
         info = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{path}: not readable JSON: {exc}") from exc
-    if _key(info, path, "format") != INFO_FORMAT:
-        raise DataError(f"{path}: format {info['format']!r}, expected {INFO_FORMAT!r}")
+    if _key(info, path, "format") not in (INFO_FORMAT, SET_FORMAT):
+        raise DataError(
+            f"{path}: format {info['format']!r}, expected {INFO_FORMAT!r} or {SET_FORMAT!r}"
+        )
     return info
 
 
@@ -114,9 +116,17 @@ def _lookup(
 
 
 def read_sumo(path: Path) -> list[Recording]:
-    """Read a ``simulate`` output folder into one ``Recording`` at 10 Hz."""
+    """Read a ``simulate`` output folder into one ``Recording`` at 10 Hz, or a set of demand
+    levels (``simulation.demand_levels``) into one per level, in the set's order."""
     folder = Path(path)
     info = _read_info(folder)
+    if info["format"] == SET_FORMAT:
+        runs = _key(info, folder / INFO_FILE, "runs")
+        return [rec for run in runs for rec in read_sumo(folder / str(run))]
+    return [_read_run(folder, info)]
+
+
+def _read_run(folder: Path, info: dict[str, Any]) -> Recording:
     info_path = folder / INFO_FILE
     config = _key(info, info_path, "config")
     hz = float(_key(info, info_path, "hz"))
@@ -127,6 +137,12 @@ def read_sumo(path: Path) -> list[Recording]:
     except LaneFileError as exc:
         raise DataError(str(exc)) from exc
     fcd = _read_fcd(fcd_path)
+    study_area = info.get("scenario", {}).get("study_area")
+    if study_area is not None:  # as NGSIM, only the study area is recorded
+        y_all = fcd["y"].to_numpy()
+        fcd = fcd.filter(pa.array((y_all >= study_area[0]) & (y_all <= study_area[1])))
+        if fcd.num_rows == 0:
+            raise DataError(f"{fcd_path}: no rows in the study area y in {study_area}")
 
     warmup_frames = round(float(_key(info, info_path, "config", "warmup_s")) * hz)
     frame = np.round(fcd["time"].to_numpy() * hz).astype(np.int64) - warmup_frames
@@ -170,18 +186,16 @@ def read_sumo(path: Path) -> list[Recording]:
         vehicle_class=cls,
     )
     centerlines = sumo_centerlines(net)
-    return [
-        Recording(
-            name=name,
-            hz=hz,
-            tracks=tracks,
-            centerlines=tuple(centerlines),
-            reference_line=_reference_line(
-                centerlines, int(_key(info, info_path, "scenario", "reference_lane")), net_path
-            ),
-            sources=(info_path, fcd_path, net_path),
-        )
-    ]
+    return Recording(
+        name=name,
+        hz=hz,
+        tracks=tracks,
+        centerlines=tuple(centerlines),
+        reference_line=_reference_line(
+            centerlines, int(_key(info, info_path, "scenario", "reference_lane")), net_path
+        ),
+        sources=(info_path, fcd_path, net_path),
+    )
 
 
 def _reference_line(centerlines: list[Centerline], lane_id: int, net_path: Path) -> Centerline:

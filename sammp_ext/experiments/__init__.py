@@ -1,0 +1,1 @@
+"""Experiments built on the library: simulation-to-real transfer (``transfer``)."""

@@ -1,0 +1,156 @@
+"""``calibrate`` on a tiny budget: the score, the TOML it writes, resuming, bad input.
+
+Oracles: the score is a hand-computed sum of distance / goal; the written file is a config
+that ``load_config`` reads back to the best trial's parameters; the study's journal counts
+the trials run; a simulation calibrated against itself scores lower than against a
+differently configured one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from sammp_ext.cli import main
+from sammp_ext.config import SimulationConfig, load_config
+from sammp_ext.data.sources.sumo import read_sumo
+from sammp_ext.errors import ConfigError
+from sammp_ext.simulation import SumoError, simulate
+from sammp_ext.simulation.binaries import find_binary
+from sammp_ext.simulation.calibrate import (
+    GOALS,
+    SEARCH_SPACE,
+    calibrate,
+    goal_distances,
+    score,
+    search_space,
+    study_path,
+)
+from sammp_ext.stats import TrafficStats, traffic_stats
+
+try:
+    find_binary("sumo")
+except SumoError as exc:
+    pytest.skip(f"SUMO is not installed: {exc}", allow_module_level=True)
+
+BASE = SimulationConfig(
+    scenario="us101",
+    seconds=60.0,
+    warmup_s=15.0,
+    seed=1,
+    demand_veh_h_lane=1500.0,
+    ramp_demand_veh_h=600.0,
+    bottleneck_speed_m_s=10.0,
+)
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory: pytest.TempPathFactory) -> TrafficStats:
+    """'Real' traffic: a us101 run of known parameters."""
+    out = simulate(BASE, tmp_path_factory.mktemp("real") / "sim", progress=False).out
+    return traffic_stats(read_sumo(out), lane_width_m=3.5, name="reference-run")
+
+
+def test_score_is_the_sum_of_distances_over_goals() -> None:
+    comparison = {
+        "speed": {"ks": 0.05, "p": 0.1},
+        "acceleration": {"ks": 0.2, "p": 0.1},
+        "time_headway": {"ks": 0.3, "p": 0.1},
+        "lane_changes_per_vehicle_km": {"a": 1.0, "b": 2.0, "relative_error": -0.5},
+        "share_below_5_ms": {"a": 0.1, "b": 0.1, "relative_error": 0.0},
+        "jerk": {"ks": 0.9, "p": 0.0},  # not a goal: not scored
+    }
+    distances = goal_distances(comparison)
+    assert distances == {
+        "speed": 0.05,
+        "acceleration": 0.2,
+        "time_headway": 0.3,
+        "lane_changes_per_vehicle_km": 0.5,
+        "share_below_5_ms": 0.0,
+    }
+    assert score(distances) == pytest.approx(0.05 / 0.1 + 0.2 / 0.1 + 0.3 / 0.15 + 0.5 / 0.25)
+    zero = {"a": 0.0, "b": 0.0, "relative_error": float("nan")}
+    assert goal_distances({**comparison, "share_below_5_ms": zero})["share_below_5_ms"] == 0.0
+    some = {"a": 0.2, "b": 0.0, "relative_error": float("inf")}
+    assert goal_distances({**comparison, "share_below_5_ms": some})["share_below_5_ms"] == 1.0
+    assert set(GOALS) == set(distances)
+
+
+def test_the_search_space_leaves_out_what_the_scenario_lacks() -> None:
+    assert search_space(BASE) == SEARCH_SPACE
+    curve = search_space(dataclasses.replace(BASE, scenario="curve", bottleneck_speed_m_s=0.0))
+    assert "bottleneck_speed_m_s" not in curve and "ramp_demand_veh_h" not in curve
+    assert "sigma" in curve
+
+
+def test_calibrate_writes_the_best_trial_as_a_config_and_resumes(
+    real: TrafficStats, tmp_path: Path
+) -> None:
+    out = tmp_path / "calibrated.toml"
+    first = calibrate(BASE, real, out, trials=2, thin=1, lane_width_m=3.5, progress=False)
+    assert first.trials == 2 and study_path(out).is_file()
+    config = load_config(out)
+    assert config.simulation == first.config
+    assert config.simulation.scenario == "us101" and config.simulation.seconds == 60.0
+    assert first.score == pytest.approx(score(first.distances))
+    text = out.read_text()
+    assert "score" in text and "time_headway" in text  # the figures head the file
+    # a rerun asking for 3 trials runs one more, keeping the first two
+    again = calibrate(BASE, real, out, trials=3, thin=1, lane_width_m=3.5, progress=False)
+    assert again.trials == 3
+    assert again.score <= first.score
+    assert not list(tmp_path.glob(".calibrated.toml.trials.*"))  # trial folders removed
+    with pytest.raises(ConfigError, match="another base config"):
+        calibrate(
+            dataclasses.replace(BASE, seed=2), real, out, trials=3, lane_width_m=3.5, progress=False
+        )
+
+
+def test_the_reference_parameters_score_better_than_others(real: TrafficStats) -> None:
+    """The objective calibrates: the run's own parameters (another seed) match its
+    statistics better than a run of very different traffic does."""
+
+    def distance(config: SimulationConfig, folder: Path) -> float:
+        from sammp_ext.stats import compare_stats
+
+        stats = traffic_stats(read_sumo(simulate(config, folder, progress=False).out))
+        return score(goal_distances(compare_stats(stats, real)))
+
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        same = distance(dataclasses.replace(BASE, seed=7), Path(tmp) / "same")
+        other = dataclasses.replace(BASE, seed=7, demand_veh_h_lane=300.0, sigma=0.0)
+        assert same < distance(other, Path(tmp) / "other")
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["--trials", "0"], "trials must be an integer >= 1"),
+        (["--trials", "1", "--real", "missing.csv"], "missing.csv"),
+        (["--trials", "1", "--thin", "0"], "thin must be"),
+    ],
+)
+def test_bad_input_is_exit_code_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], match: str
+) -> None:
+    tracks = tmp_path / "real.csv"
+    tracks.write_text(
+        "recording,vehicle_id,frame,x,y\n" + "".join(f"r,1,{f},2.0,{f * 1.0}\n" for f in range(50))
+    )
+    real = str(tmp_path / "missing.csv") if "missing.csv" in argv else str(tracks)
+    argv = [a for a in argv if a not in ("--real", "missing.csv")]
+    args = ["calibrate", "--scenario", "us101", "--real", real, "--real-source", "tracks"]
+    assert main([*args, "--out", str(tmp_path / "c.toml"), "--quiet", *argv]) == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "c.toml").exists()
+
+
+def test_an_unknown_scenario_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--scenario", "i405", "--real", "x", "--trials", "1", "--out", "c"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'i405'" in capsys.readouterr().err
