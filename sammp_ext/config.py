@@ -91,6 +91,7 @@ class SimulationConfig:
     decel: float = 4.5  # cars' comfortable deceleration [m/s^2] (trucks keep 4.0)
     bottleneck_speed_m_s: float = 0.0  # us101: speed limit downstream of the area (0 = none)
     demand_levels: tuple[float, ...] = ()  # demand multipliers, one SUMO run each (docs/sumo.md)
+    bottleneck_levels_m_s: tuple[float, ...] = ()  # bottleneck speeds, runs x demand_levels
     lane_change_duration_s: float = 3.0  # duration of a lane change (continuous lateral motion)
     lc_strategic: float = 1.0  # SUMO lcStrategic: eagerness for route-bound lane changes
     lc_cooperative: float = 1.0  # SUMO lcCooperative: willingness to let others merge

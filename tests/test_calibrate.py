@@ -70,7 +70,10 @@ def test_score_is_the_sum_of_distances_over_goals() -> None:
         "lane_changes_per_vehicle_km": 0.5,
         "share_below_5_ms": 0.0,
     }
-    assert score(distances) == pytest.approx(0.05 / 0.1 + 0.2 / 0.1 + 0.3 / 0.15 + 0.5 / 0.25)
+    ratios = [0.05 / 0.1, 0.2 / 0.1, 0.3 / 0.15, 0.5 / 0.25, 0.0]  # 0.5, 2, 2, 2, 0
+    assert score(distances) == pytest.approx(2.0 + 0.1 * sum(ratios) / 5)
+    met = dict.fromkeys(distances, 0.0) | {"speed": 0.1, "time_headway": 0.15}
+    assert score(met) == pytest.approx(1.0 + 0.1 * 2 / 5)  # every goal just met: <= 1.1
     zero = {"a": 0.0, "b": 0.0, "relative_error": float("nan")}
     assert goal_distances({**comparison, "share_below_5_ms": zero})["share_below_5_ms"] == 0.0
     some = {"a": 0.2, "b": 0.0, "relative_error": float("inf")}

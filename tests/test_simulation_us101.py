@@ -127,6 +127,22 @@ def test_a_set_of_demand_levels_is_one_folder_of_recordings(tmp_path: Path) -> N
     assert again.rows == result.rows
 
 
+def test_bottleneck_levels_make_a_grid_from_free_flow_to_jam(tmp_path: Path) -> None:
+    config = _config(demand_levels=(1.3,), bottleneck_levels_m_s=(4.0, 25.0), seconds=60.0)
+    result = simulate(config, tmp_path / "grid", progress=False)
+    assert [p.name for p in result.runs] == [
+        "demand-1.3-bottleneck-4",
+        "demand-1.3-bottleneck-25",
+    ]
+    speeds = []
+    for rec in read_sumo(result.out):
+        t = rec.tracks
+        same = np.diff(t["vehicle_id"].to_numpy()) == 0
+        speeds.append(np.median(np.diff(t["y"].to_numpy())[same]) * 10)
+    jam, free = speeds
+    assert jam < free  # a slower bottleneck backs a queue up into the study area
+
+
 @pytest.mark.parametrize(
     ("overrides", "match"),
     [
@@ -135,6 +151,11 @@ def test_a_set_of_demand_levels_is_one_folder_of_recordings(tmp_path: Path) -> N
         ({"tau": 0.0}, "simulation.tau"),
         ({"speed_factor_mean": 3.0}, "speed_factor_mean"),
         ({"scenario": "merge"}, "has no bottleneck"),
+        (
+            {"scenario": "merge", "bottleneck_speed_m_s": 0.0, "bottleneck_levels_m_s": (5.0,)},
+            ("has no bottleneck"),
+        ),
+        ({"bottleneck_levels_m_s": (-5.0,)}, "bottleneck_levels_m_s"),
     ],
 )
 def test_bad_values_are_refused(tmp_path: Path, overrides: dict, match: str) -> None:

@@ -4,10 +4,13 @@ A trial simulates the scenario with one set of parameters (demand per main lane 
 ramp, car-following model and its parameters, ``sigma``, ``tau``, acceleration and
 deceleration, the desired-speed spread, lane-change eagerness, the downstream bottleneck,
 position noise), computes its traffic statistics (``sammp_ext.stats``) and scores them
-against the real data's: the sum of each goal's distance divided by its goal (KS distance of
-speed <= 0.10, of longitudinal acceleration <= 0.10, of time headway <= 0.15; lane changes
-per vehicle-km and the share of time below 5 m/s within 25 %), so a score of 5 or less with
-every term <= 1 meets them all. optuna's TPE sampler proposes the parameters.
+against the real data's. Each goal's distance is divided by its goal (KS distance of speed
+<= 0.10, of longitudinal acceleration <= 0.10, of time headway <= 0.15; lane changes per
+vehicle-km and the share of time below 5 m/s within 25 %), and the score is the largest of
+these ratios plus a tenth of their mean: the worst goal leads (all goals are met exactly
+when the largest ratio is <= 1, so a score <= 1.1), the mean breaks ties and keeps every
+term moving. A plain sum was tried first: on US-101 it traded the speed goal for the
+others (docs/sumo.md). optuna's TPE sampler proposes the parameters.
 
 The study lives in a journal file beside the output (``FILE.study.log``): a calibration
 killed mid-way resumes from it, and the TOML is written (atomically) only at the end.
@@ -82,9 +85,14 @@ def goal_distances(comparison: Mapping[str, Mapping[str, float]]) -> dict[str, f
     return out
 
 
+SCORE = "max+0.1mean/1"  # the score's definition, part of a study's fingerprint
+
+
 def score(distances: Mapping[str, float]) -> float:
-    """Sum of distance / goal over the goals (<= 1 per term where a goal is met)."""
-    return float(sum(distances[name] / goal for name, (_, goal) in GOALS.items()))
+    """max(distance / goal) + 0.1 mean(distance / goal) over the goals (<= 1.1 when every
+    goal is met)."""
+    ratios = [distances[name] / goal for name, (_, goal) in GOALS.items()]
+    return float(max(ratios) + 0.1 * sum(ratios) / len(ratios))
 
 
 def goals_met(distances: Mapping[str, float]) -> dict[str, bool]:
@@ -166,7 +174,13 @@ def calibrate(
     out.parent.mkdir(parents=True, exist_ok=True)
     journal = study_path(out)
     fingerprint = json.dumps(
-        {"base": dataclasses.asdict(base), "real": real.name, "thin": thin, "seed": seed},
+        {
+            "base": dataclasses.asdict(base),
+            "real": real.name,
+            "thin": thin,
+            "seed": seed,
+            "score": SCORE,
+        },
         sort_keys=True,
     )
     optuna.logging.set_verbosity(optuna.logging.WARNING)

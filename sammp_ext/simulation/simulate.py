@@ -9,6 +9,7 @@ last: the config, the SUMO version, the scenario's lane roles, vehicle types and
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import time
@@ -71,7 +72,7 @@ def simulation_is_current(config: SimulationConfig, out: Path) -> bool:
         return False
     if recorded.get("config") != _as_dict(config):
         return False
-    if config.demand_levels:
+    if is_set(config):
         return all(
             simulation_is_current(level_config, Path(out) / name)
             for name, level_config in level_runs(config)
@@ -84,22 +85,33 @@ def _as_dict(config: SimulationConfig) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
+def is_set(config: SimulationConfig) -> bool:
+    """The config asks for several runs (demand or bottleneck levels)."""
+    return bool(config.demand_levels or config.bottleneck_levels_m_s)
+
+
 def level_runs(config: SimulationConfig) -> list[tuple[str, SimulationConfig]]:
-    """The runs of a set of demand levels: (subfolder, config of that run). Level k scales
-    both demands and uses seed ``seed + k``, so the levels are independent draws."""
-    return [
-        (
-            f"demand-{level:g}",
-            dataclasses.replace(
-                config,
-                demand_veh_h_lane=config.demand_veh_h_lane * level,
-                ramp_demand_veh_h=config.ramp_demand_veh_h * level,
-                seed=config.seed + k,
-                demand_levels=(),
-            ),
+    """The runs of a set: (subfolder, config of that run), one per demand level x
+    bottleneck level (a grid of traffic states, free flow to jam). A demand level scales
+    both demands; run k uses seed ``seed + k``, so the runs are independent draws."""
+    demands = config.demand_levels or (1.0,)
+    bottlenecks = config.bottleneck_levels_m_s or (config.bottleneck_speed_m_s,)
+    runs = []
+    for k, (level, bottleneck) in enumerate(itertools.product(demands, bottlenecks)):
+        name = f"demand-{level:g}"
+        if config.bottleneck_levels_m_s:
+            name += f"-bottleneck-{bottleneck:g}"
+        run = dataclasses.replace(
+            config,
+            demand_veh_h_lane=config.demand_veh_h_lane * level,
+            ramp_demand_veh_h=config.ramp_demand_veh_h * level,
+            bottleneck_speed_m_s=bottleneck,
+            seed=config.seed + k,
+            demand_levels=(),
+            bottleneck_levels_m_s=(),
         )
-        for k, level in enumerate(config.demand_levels)
-    ]
+        runs.append((name, run))
+    return runs
 
 
 def check_config(config: SimulationConfig) -> Scenario:
@@ -135,16 +147,17 @@ def check_config(config: SimulationConfig) -> Scenario:
                 f"simulation.{key}: expected a finite value {expected}, "
                 f"got {getattr(config, key)!r}"
             )
-    levels = config.demand_levels
-    if any(not (math.isfinite(v) and v > 0) for v in levels) or len(set(levels)) < len(levels):
-        raise ConfigError(
-            f"simulation.demand_levels: expected distinct finite multipliers > 0, got {levels!r}"
-        )
-    if config.bottleneck_speed_m_s > 0:
+    for key in ("demand_levels", "bottleneck_levels_m_s"):
+        levels = getattr(config, key)
+        if any(not (math.isfinite(v) and v > 0) for v in levels) or len(set(levels)) < len(levels):
+            raise ConfigError(
+                f"simulation.{key}: expected distinct finite values > 0, got {levels!r}"
+            )
+    if config.bottleneck_speed_m_s > 0 or config.bottleneck_levels_m_s:
         if scenario.bottleneck_edge is None:
             raise ConfigError(
-                f"simulation.bottleneck_speed_m_s: scenario {config.scenario!r} has no "
-                "bottleneck; expected 0"
+                f"simulation.bottleneck_speed_m_s / bottleneck_levels_m_s: scenario "
+                f"{config.scenario!r} has no bottleneck; expected 0 and []"
             )
         edges = tuple(
             dataclasses.replace(e, speed=config.bottleneck_speed_m_s)
@@ -165,16 +178,17 @@ def check_config(config: SimulationConfig) -> Scenario:
 def simulate(config: SimulationConfig, out: Path, *, progress: bool = True) -> SimulationResult:
     """Build the scenario's network and demand, run SUMO, write ``out`` (created if needed).
 
-    With ``demand_levels``, one run per level into ``out/demand-<level>/`` (``level_runs``)
-    and a ``simulation.json`` listing them: one folder that ``read_sumo`` reads as one
-    recording per level, from free flow to jam. Deterministic: the same config (seed
+    With ``demand_levels`` and/or ``bottleneck_levels_m_s``, one run per level into
+    ``out/demand-<level>[-bottleneck-<speed>]/`` (``level_runs``) and a ``simulation.json``
+    listing them: one folder that ``read_sumo`` reads as one recording per run, from free
+    flow to jam. Deterministic: the same config (seed
     included) gives the same ``fcd.parquet`` files.
     """
     check_config(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / INFO_FILE).unlink(missing_ok=True)  # a folder without it is not a finished run
-    if not config.demand_levels:
+    if not is_set(config):
         return _simulate_one(config, out, progress=progress)
     results = []
     for name, level_config in tqdm(
