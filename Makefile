@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench results clean
+.PHONY: setup test lint demo bench results results-real calibrate clean
 
 setup: $(STAMP)
 
@@ -42,6 +42,19 @@ results/%/evaluation.md: configs/results/%.toml results/%/cache/manifest.json
 		--data results/$*/cache --baseline cv --trajectories --group ego --group all \
 		--threads 1 --quiet > $@.tmp
 	mv $@.tmp $@
+
+# docs/results.md, "Real NGSIM": tiny models trained on the calibrated simulation, on the
+# shared real NGSIM subset, and both (fine-tuned), 3 seeds each, scored on the real test split
+# (about 40 min on 2 cores; re-running reuses what is done). Needs ../shared/data.
+results-real: setup
+	$(BIN)/sammp-ext transfer configs/results/real_us101.toml --jobs 2
+
+# configs/calibrated/us101.toml: the US-101 scenario calibrated against the shared real subset
+# (200 trials of 10 min of traffic, about 25 min on 2 cores; a rerun resumes the study).
+calibrate: setup
+	$(BIN)/sammp-ext calibrate --scenario us101 --real ../shared/data/ngsim/us101-partial/tracks.csv \
+		--real-source tracks --real-hz 10 --trials 200 --thin 12 --seconds 600 --jobs 2 \
+		--set simulation.warmup_s=240 --set lanes.lane_width_m=3.5 --out data/calibration/us101.toml
 
 bench: setup
 	$(BIN)/python benchmarks/data_pipeline.py

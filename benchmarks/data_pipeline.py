@@ -26,7 +26,6 @@ import argparse
 import json
 import os
 import resource
-import shlex
 import subprocess
 import sys
 import time
@@ -34,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from report import write_report
 
 REPO = Path(__file__).resolve().parents[1]
 BATCH = 128
@@ -397,15 +397,7 @@ def main() -> None:
             result = phase_loader(rest[0], int(rest[1]))
         print(json.dumps(result))
         return
-    command = " ".join(
-        [".venv/bin/python", "benchmarks/data_pipeline.py", *map(shlex.quote, sys.argv[1:])]
-    )
-    table = report(args.work, args.rows, args.batches)
-    text = f"Command: `{command}`\n\n{table}\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    print(text)
-    print(f"(written to {args.out})")
+    write_report("data_pipeline.py", report(args.work, args.rows, args.batches), args.out)
 
 
 if __name__ == "__main__":

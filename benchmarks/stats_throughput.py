@@ -25,14 +25,13 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import shlex  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pyarrow as pa  # noqa: E402
+from report import write_report  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data" / "ngsim" / "us101-partial" / "tracks.csv"
@@ -169,14 +168,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=5, help="runs per measure (best kept)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/stats_throughput.md")
     args = parser.parse_args()
-    command = " ".join(
-        [".venv/bin/python", "benchmarks/stats_throughput.py", *map(shlex.quote, sys.argv[1:])]
-    )
-    text = f"Command: `{command}`\n\n{report(args.rows, args.repeat)}\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    print(text)
-    print(f"(written to {args.out})")
+    write_report("stats_throughput.py", report(args.rows, args.repeat), args.out)
 
 
 if __name__ == "__main__":

@@ -297,7 +297,8 @@ def _config_reference(args: argparse.Namespace) -> int:
 
 DEMO_HELP = """\
 Runs the main job on the embedded default (simulated SUMO traffic, configs/demo.toml):
-simulate the `merge` scenario, prepare the parquet cache, train the tiny base and lane
+simulate the default traffic (the US-101 study area calibrated against real NGSIM, at a
+grid of demand and bottleneck levels), prepare the parquet cache, train the tiny base and lane
 models (at once, --jobs 2), evaluate both against the CV baseline, extract the lane
 model's OT trajectories, draw the figures (attention, density, trajectories, training
 curves) and report every file written. Re-running reuses what is done (finished runs are

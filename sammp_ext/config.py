@@ -91,7 +91,7 @@ class SimulationConfig:
     decel: float = 4.5  # cars' comfortable deceleration [m/s^2] (trucks keep 4.0)
     bottleneck_speed_m_s: float = 0.0  # us101: speed limit downstream of the area (0 = none)
     demand_levels: tuple[float, ...] = ()  # demand multipliers, one SUMO run each (docs/sumo.md)
-    bottleneck_levels_m_s: tuple[float, ...] = ()  # bottleneck speeds, runs x demand_levels
+    bottleneck_levels: tuple[float, ...] = ()  # bottleneck speed multipliers, x demand_levels
     lane_change_duration_s: float = 3.0  # duration of a lane change (continuous lateral motion)
     lc_strategic: float = 1.0  # SUMO lcStrategic: eagerness for route-bound lane changes
     lc_cooperative: float = 1.0  # SUMO lcCooperative: willingness to let others merge
@@ -308,18 +308,21 @@ def load_config(path: str | Path | None, overrides: Iterable[Override] = ()) -> 
     return from_dict(raw, str(path))
 
 
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """The tables of a TOML file; a ConfigError naming it (as ``what``) if unreadable."""
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read {what}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+
+
 def _read_toml(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     """A config file's tables, with those of the file its ``include`` names (a path
     relative to it) underneath: the including file's keys win, section by section."""
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        where = f" (included by {chain[-1]})" if chain else ""
-        raise ConfigError(f"{path}{where}: cannot read config file: {exc.strerror}") from exc
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    where = f" (included by {chain[-1]})" if chain else ""
+    raw = read_toml(path, f"config file{where}")
     include = raw.pop("include", None)
     if include is None:
         return raw

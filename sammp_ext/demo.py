@@ -1,6 +1,7 @@
 """The main job end to end on the embedded default: simulated SUMO traffic.
 
-``run_demo`` simulates the ``merge`` scenario, prepares the parquet cache, trains the tiny
+``run_demo`` simulates the default traffic (the calibrated ``us101`` scenario at a grid of
+demand and bottleneck levels), prepares the parquet cache, trains the tiny
 base and lane models, evaluates both against the CV baseline, extracts the lane model's OT
 trajectories on the first test scenes, draws the figures (attention, forecast density,
 trajectories, training curves) and returns a report naming every file it wrote. Each stage

@@ -131,7 +131,10 @@ def test_include_puts_another_file_beneath(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ('include = "missing.toml"\n', r"missing\.toml \(included by .*exp\.toml\)"),
+        (
+            'include = "missing.toml"\n',
+            r"missing\.toml: cannot read config file \(included by .*exp\.toml\)",
+        ),
         ('include = "exp.toml"\n', "includes itself"),
         ("include = 3\n", "include: expected a path"),
     ],

@@ -24,6 +24,8 @@ def tiny_demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
         **{
             "simulation.seconds": 60.0,
             "simulation.warmup_s": 20.0,
+            "simulation.demand_levels": [1.0],
+            "simulation.bottleneck_levels": [],
             "train.epochs": 1,
             "train.max_batches_per_epoch": 3,
             "train.max_val_batches": 1,

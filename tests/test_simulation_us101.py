@@ -128,12 +128,14 @@ def test_a_set_of_demand_levels_is_one_folder_of_recordings(tmp_path: Path) -> N
 
 
 def test_bottleneck_levels_make_a_grid_from_free_flow_to_jam(tmp_path: Path) -> None:
-    config = _config(demand_levels=(1.3,), bottleneck_levels_m_s=(4.0, 25.0), seconds=60.0)
+    config = _config(demand_levels=(1.3,), bottleneck_levels=(0.5, 3.0), seconds=60.0)
     result = simulate(config, tmp_path / "grid", progress=False)
     assert [p.name for p in result.runs] == [
-        "demand-1.3-bottleneck-4",
-        "demand-1.3-bottleneck-25",
+        "demand-1.3-bottleneck-0.5",
+        "demand-1.3-bottleneck-3",
     ]
+    level = json.loads((result.runs[0] / "simulation.json").read_text())["config"]
+    assert level["bottleneck_speed_m_s"] == pytest.approx(4.0)  # 0.5 x 8 m/s
     speeds = []
     for rec in read_sumo(result.out):
         t = rec.tracks
@@ -151,11 +153,8 @@ def test_bottleneck_levels_make_a_grid_from_free_flow_to_jam(tmp_path: Path) -> 
         ({"tau": 0.0}, "simulation.tau"),
         ({"speed_factor_mean": 3.0}, "speed_factor_mean"),
         ({"scenario": "merge"}, "has no bottleneck"),
-        (
-            {"scenario": "merge", "bottleneck_speed_m_s": 0.0, "bottleneck_levels_m_s": (5.0,)},
-            ("has no bottleneck"),
-        ),
-        ({"bottleneck_levels_m_s": (-5.0,)}, "bottleneck_levels_m_s"),
+        ({"bottleneck_speed_m_s": 0.0, "bottleneck_levels": (0.5,)}, "which is 0"),
+        ({"bottleneck_levels": (-0.5,)}, "bottleneck_levels"),
     ],
 )
 def test_bad_values_are_refused(tmp_path: Path, overrides: dict, match: str) -> None:

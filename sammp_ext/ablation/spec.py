@@ -10,13 +10,12 @@ from __future__ import annotations
 import itertools
 import os
 import re
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from sammp_ext.config import SECTIONS, Config, load_config, parse_override
+from sammp_ext.config import SECTIONS, Config, load_config, parse_override, read_toml
 from sammp_ext.errors import ConfigError
 from sammp_ext.models import build_model
 
@@ -240,12 +239,7 @@ def load_ablation(path: str | Path, overrides: Iterable[str | tuple[str, Any]] =
     naming the file and the key.
     """
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ablation file: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    raw = read_toml(path, "ablation file")
     unknown = sorted(set(raw) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(

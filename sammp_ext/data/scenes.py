@@ -190,6 +190,23 @@ def assign_lanes(
     return np.asarray(lateral_bands(lateral, lanes.lane_width_m, x0), dtype=np.int64), method
 
 
+def block_sort(
+    frame: np.ndarray, lane: np.ndarray, s: np.ndarray, pad_lanes: int, pad_s: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rows ordered by (frame, lane, s) through one float key per row: ``(frame, lane)``
+    blocks ``width`` apart, ``s`` within; ``pad_lanes`` empty lanes and ``pad_s`` metres
+    between blocks so that searches ``+- pad`` never reach the next block. Returns (order,
+    sorted keys, width)."""
+    l0 = int(lane.min()) - pad_lanes
+    span = int(lane.max()) - l0 + pad_lanes + 1
+    block = (frame - int(frame.min())) * span + (lane - l0)
+    s0 = float(s.min())
+    width = float(s.max()) - s0 + 2.0 * pad_s + 1.0
+    key = block * width + (s - s0)
+    order = np.argsort(key)
+    return order, key[order], width
+
+
 def find_neighbours(
     frame: np.ndarray,
     lane: np.ndarray,
@@ -219,17 +236,7 @@ def find_neighbours(
     lane = np.asarray(lane, dtype=np.int64)
     s = np.asarray(s, dtype=np.float64)
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])  # 1-D takes are fast
-    # One integer key per (frame, lane) block, lane the lowest digit, with room for
-    # lane +- adjacent_lanes; then a float key that also orders by s within a block and
-    # keeps blocks further apart than any search window.
-    l0 = int(lane.min()) - adjacent_lanes
-    span = int(lane.max()) - l0 + adjacent_lanes + 1
-    key = (frame - int(frame.min())) * span + (lane - l0)
-    s0 = float(s.min())
-    width = float(s.max()) - s0 + 2.0 * range_m + 1.0
-    comp = key * width + (s - s0)
-    order = np.argsort(comp)
-    comp = comp[order]
+    order, comp, width = block_sort(frame, lane, s, adjacent_lanes, range_m)
     margin = 1e-6 + 1e-14 * float(np.abs(comp).max())
     deltas = np.arange(-adjacent_lanes, adjacent_lanes + 1, dtype=np.int64)
     # Egos are visited in the sorted order so that the binary searches (one per ego and

@@ -27,13 +27,12 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sammp_ext.config import Config, atomic_write_text, load_config
+from sammp_ext.config import Config, atomic_write_text, load_config, read_toml
 from sammp_ext.errors import ConfigError
 from sammp_ext.metrics.intervals import SeedInterval, seed_interval
 
@@ -75,12 +74,7 @@ def load_transfer(path: str | Path) -> TransferExperiment:
     """Read an experiment file; every run's config is built once here, so a bad key fails
     before anything trains."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the experiment file: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    raw = read_toml(path, "the experiment file")
     unknown = sorted(set(raw) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(f"{path}: unknown key {unknown[0]!r}; expected {', '.join(TOP_KEYS)}")

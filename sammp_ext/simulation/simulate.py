@@ -87,28 +87,29 @@ def _as_dict(config: SimulationConfig) -> dict[str, Any]:
 
 def is_set(config: SimulationConfig) -> bool:
     """The config asks for several runs (demand or bottleneck levels)."""
-    return bool(config.demand_levels or config.bottleneck_levels_m_s)
+    return bool(config.demand_levels or config.bottleneck_levels)
 
 
 def level_runs(config: SimulationConfig) -> list[tuple[str, SimulationConfig]]:
     """The runs of a set: (subfolder, config of that run), one per demand level x
     bottleneck level (a grid of traffic states, free flow to jam). A demand level scales
-    both demands; run k uses seed ``seed + k``, so the runs are independent draws."""
+    both demands, a bottleneck level the bottleneck's speed limit; run k uses seed
+    ``seed + k``, so the runs are independent draws."""
     demands = config.demand_levels or (1.0,)
-    bottlenecks = config.bottleneck_levels_m_s or (config.bottleneck_speed_m_s,)
+    bottlenecks = config.bottleneck_levels or (1.0,)
     runs = []
     for k, (level, bottleneck) in enumerate(itertools.product(demands, bottlenecks)):
         name = f"demand-{level:g}"
-        if config.bottleneck_levels_m_s:
+        if config.bottleneck_levels:
             name += f"-bottleneck-{bottleneck:g}"
         run = dataclasses.replace(
             config,
             demand_veh_h_lane=config.demand_veh_h_lane * level,
             ramp_demand_veh_h=config.ramp_demand_veh_h * level,
-            bottleneck_speed_m_s=bottleneck,
+            bottleneck_speed_m_s=config.bottleneck_speed_m_s * bottleneck,
             seed=config.seed + k,
             demand_levels=(),
-            bottleneck_levels_m_s=(),
+            bottleneck_levels=(),
         )
         runs.append((name, run))
     return runs
@@ -147,16 +148,21 @@ def check_config(config: SimulationConfig) -> Scenario:
                 f"simulation.{key}: expected a finite value {expected}, "
                 f"got {getattr(config, key)!r}"
             )
-    for key in ("demand_levels", "bottleneck_levels_m_s"):
+    for key in ("demand_levels", "bottleneck_levels"):
         levels = getattr(config, key)
         if any(not (math.isfinite(v) and v > 0) for v in levels) or len(set(levels)) < len(levels):
             raise ConfigError(
                 f"simulation.{key}: expected distinct finite values > 0, got {levels!r}"
             )
-    if config.bottleneck_speed_m_s > 0 or config.bottleneck_levels_m_s:
+    if config.bottleneck_levels and config.bottleneck_speed_m_s <= 0:
+        raise ConfigError(
+            "simulation.bottleneck_levels: multiply simulation.bottleneck_speed_m_s, which is "
+            f"0 (no bottleneck); expected a bottleneck speed > 0 with levels {levels!r}"
+        )
+    if config.bottleneck_speed_m_s > 0:
         if scenario.bottleneck_edge is None:
             raise ConfigError(
-                f"simulation.bottleneck_speed_m_s / bottleneck_levels_m_s: scenario "
+                f"simulation.bottleneck_speed_m_s / bottleneck_levels: scenario "
                 f"{config.scenario!r} has no bottleneck; expected 0 and []"
             )
         edges = tuple(
@@ -178,7 +184,7 @@ def check_config(config: SimulationConfig) -> Scenario:
 def simulate(config: SimulationConfig, out: Path, *, progress: bool = True) -> SimulationResult:
     """Build the scenario's network and demand, run SUMO, write ``out`` (created if needed).
 
-    With ``demand_levels`` and/or ``bottleneck_levels_m_s``, one run per level into
+    With ``demand_levels`` and/or ``bottleneck_levels``, one run per level into
     ``out/demand-<level>[-bottleneck-<speed>]/`` (``level_runs``) and a ``simulation.json``
     listing them: one folder that ``read_sumo`` reads as one recording per run, from free
     flow to jam. Deterministic: the same config (seed

@@ -93,6 +93,7 @@ from typing import Any
 import numpy as np
 import pyarrow.compute as pc
 
+from sammp_ext.data.scenes import block_sort
 from sammp_ext.data.schema import Recording
 from sammp_ext.errors import ConfigError, DataError
 
@@ -385,23 +386,6 @@ def _central(values: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
-def _block_sort(
-    frame: np.ndarray, lane: np.ndarray, s: np.ndarray, pad_lanes: int, pad_s: float
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Rows ordered by (frame, lane, s) through one float key per row: ``(frame, lane)``
-    blocks ``width`` apart, ``s`` within; ``pad_lanes`` empty lanes and ``pad_s`` metres
-    between blocks so that searches ``+- pad`` never reach the next block. Returns (order,
-    sorted keys, width)."""
-    l0 = int(lane.min()) - pad_lanes
-    span = int(lane.max()) - l0 + pad_lanes + 1
-    block = (frame - int(frame.min())) * span + (lane - l0)
-    s0 = float(s.min())
-    width = float(s.max()) - s0 + 2.0 * pad_s + 1.0
-    key = block * width + (s - s0)
-    order = np.argsort(key)
-    return order, key[order], width
-
-
 def _recording_stats(recording: Recording, params: dict[str, Any]) -> _RecordingResult:
     hz = float(recording.hz)
     dt = 1.0 / hz
@@ -463,7 +447,7 @@ def _recording_stats(recording: Recording, params: dict[str, Any]) -> _Recording
     }
 
     # Leaders: the next row in (frame, lane, s) order, if in the same (frame, lane) block.
-    by_block = _block_sort(frame, lane, s, 0, 0.0)[0]
+    by_block = block_sort(frame, lane, s, 0, 0.0)[0]
     cur, nxt = by_block[:-1], by_block[1:]
     gap = s[nxt] - s[cur]
     led = (frame[nxt] == frame[cur]) & (lane[nxt] == lane[cur]) & (gap > 0)
@@ -519,7 +503,7 @@ def _scenes(
         return {"vehicles_per_scene": np.zeros(0), "scene_speed_variance": np.zeros(0)}
     adjacent = int(params["adjacent_lanes"])
     reach = float(params["scene_range_m"])
-    order, keys, width = _block_sort(frame[rows], lane[rows], s[rows], adjacent, reach)
+    order, keys, width = block_sort(frame[rows], lane[rows], s[rows], adjacent, reach)
     v = speed[rows][order]
     known = np.isfinite(v)
     centred = np.where(known, v - (v[known].mean() if known.any() else 0.0), 0.0)
