@@ -81,6 +81,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         lane_width_m=config.lanes.lane_width_m,
         jobs=args.jobs,
         seed=args.seed,
+        warm_start=args.warm_start,
         progress=not args.quiet,
     )
     print(result.summary())
@@ -348,6 +349,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds per trial")
     p.add_argument("--jobs", type=int, default=1, help="trials at a time")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampler and the thinning")
+    p.add_argument(
+        "--warm-start",
+        type=Path,
+        default=None,
+        help="an earlier study's journal (FILE.study.log): its 10 best trials run first",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
     p.set_defaults(handler=_calibrate)

@@ -111,6 +111,27 @@ def test_calibrate_writes_the_best_trial_as_a_config_and_resumes(
         )
 
 
+def test_a_warm_start_runs_the_best_earlier_trials_first(
+    real: TrafficStats, tmp_path: Path
+) -> None:
+    first = calibrate(BASE, real, tmp_path / "a.toml", trials=3, lane_width_m=3.5, progress=False)
+    warm = calibrate(
+        BASE,
+        real,
+        tmp_path / "b.toml",
+        trials=1,
+        lane_width_m=3.5,
+        warm_start=study_path(tmp_path / "a.toml"),
+        warm_trials=1,
+        progress=False,
+    )
+    # the same parameters and seed give the same traffic: the best trial is reproduced
+    assert warm.config == first.config
+    assert warm.score == pytest.approx(first.score)
+    with pytest.raises(ConfigError, match="no such study journal"):
+        calibrate(BASE, real, tmp_path / "c.toml", trials=1, warm_start=tmp_path / "none.log")
+
+
 def test_the_reference_parameters_score_better_than_others(real: TrafficStats) -> None:
     """The objective calibrates: the run's own parameters (another seed) match its
     statistics better than a run of very different traffic does."""

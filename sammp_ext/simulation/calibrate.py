@@ -143,6 +143,8 @@ def calibrate(
     lane_width_m: float = 3.7,
     jobs: int = 1,
     seed: int = 0,
+    warm_start: str | Path | None = None,
+    warm_trials: int = 10,
     progress: bool = True,
 ) -> CalibrationResult:
     """Search ``SEARCH_SPACE`` around ``base`` (scenario, seconds, warm-up, seed and every
@@ -153,6 +155,8 @@ def calibrate(
     ``thin`` keeps one simulated vehicle in ``thin`` before the statistics (the real data
     may hold a sample of the vehicles: headways and scenes are then compared like for
     like). A rerun with the same ``out`` resumes the study (same base and real data only).
+    ``warm_start``: the journal of an earlier study (``FILE.study.log``) whose ``warm_trials``
+    best completed trials, rescored with today's ``score``, are run first (once per study).
     """
     import optuna
     from optuna.storages import JournalStorage
@@ -200,6 +204,10 @@ def calibrate(
             f"calibrate: {journal} holds a study of another base config or real data; "
             "delete it or choose another --out"
         )
+    if warm_start is not None and not study.user_attrs.get("warm_started"):
+        for params in best_params(Path(warm_start), warm_trials, space):
+            study.enqueue_trial(params)
+        study.set_user_attr("warm_started", str(warm_start))
     for stale in out.parent.glob(f".{out.name}.trials.*"):  # left by a killed calibration
         shutil.rmtree(stale, ignore_errors=True)
     workdir = Path(tempfile.mkdtemp(prefix=f".{out.name}.trials.", dir=out.parent))
@@ -266,6 +274,36 @@ def search_space(base: SimulationConfig) -> dict[str, tuple[float, float, bool] 
     if all(entry.main for entry in scenario.entries):
         del space["ramp_demand_veh_h"]
     return space
+
+
+def best_params(journal: Path, count: int, space: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The parameters of the ``count`` best completed trials of the study in ``journal``, by
+    ``score`` of their recorded goal distances (trials over other parameters are left out)."""
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    if not journal.is_file():
+        raise ConfigError(f"calibrate: warm start {journal}: no such study journal")
+    storage = JournalStorage(JournalFileBackend(str(journal)))
+    try:
+        other = optuna.load_study(study_name="calibration", storage=storage)
+    except KeyError as exc:
+        raise ConfigError(f"calibrate: warm start {journal}: holds no calibration study") from exc
+    done = [
+        t
+        for t in other.trials
+        if t.state == optuna.trial.TrialState.COMPLETE
+        and all(g in t.user_attrs for g in GOALS)
+        and set(t.params) == set(space)
+    ]
+    if not done:
+        raise ConfigError(
+            f"calibrate: warm start {journal}: no completed trial over the parameters "
+            f"{', '.join(space)}"
+        )
+    done.sort(key=lambda t: score({g: float(t.user_attrs[g]) for g in GOALS}))
+    return [dict(t.params) for t in done[:count]]
 
 
 def _suggest(trial: Any, space: Mapping[str, Any]) -> dict[str, Any]:
