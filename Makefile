@@ -50,10 +50,10 @@ results-real: setup
 	$(BIN)/sammp-ext transfer configs/results/real_us101.toml --jobs 2
 
 # configs/calibrated/us101.toml: the US-101 scenario calibrated against the shared real subset
-# (200 trials of 10 min of traffic, about 25 min on 2 cores; a rerun resumes the study).
+# (200 trials, each 3 seeds x 10 min of traffic: about 75 min on 2 cores; a rerun resumes).
 calibrate: setup
 	$(BIN)/sammp-ext calibrate --scenario us101 --real ../shared/data/ngsim/us101-partial/tracks.csv \
-		--real-source tracks --real-hz 10 --trials 200 --thin 12 --seconds 600 --jobs 2 \
+		--real-source tracks --real-hz 10 --trials 200 --repeats 3 --thin 12 --seconds 600 --jobs 2 \
 		--set simulation.warmup_s=240 --set lanes.lane_width_m=3.5 --out data/calibration/us101.toml
 
 bench: setup

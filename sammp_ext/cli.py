@@ -78,6 +78,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         args.out,
         trials=args.trials,
         thin=args.thin,
+        repeats=args.repeats,
         lane_width_m=config.lanes.lane_width_m,
         jobs=args.jobs,
         seed=args.seed,
@@ -347,6 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--thin", type=int, default=1, help="keep 1 simulated vehicle in K (as the real sample)"
     )
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds per trial")
+    p.add_argument(
+        "--repeats", type=int, default=1, help="seeds simulated per trial, statistics pooled"
+    )
     p.add_argument("--jobs", type=int, default=1, help="trials at a time")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampler and the thinning")
     p.add_argument(

@@ -132,6 +132,23 @@ def test_a_warm_start_runs_the_best_earlier_trials_first(
         calibrate(BASE, real, tmp_path / "c.toml", trials=1, warm_start=tmp_path / "none.log")
 
 
+def test_repeats_pool_the_statistics_of_several_seeds(real: TrafficStats, tmp_path: Path) -> None:
+    from sammp_ext.stats import compare_stats
+
+    result = calibrate(
+        BASE, real, tmp_path / "r.toml", trials=1, repeats=2, lane_width_m=3.5, progress=False
+    )
+    assert result.config.seed == BASE.seed  # the file keeps the base seed
+    recordings = []
+    for k in range(2):
+        config = dataclasses.replace(result.config, seed=BASE.seed + k)
+        recordings += read_sumo(simulate(config, tmp_path / f"seed-{k}", progress=False).out)
+    pooled = traffic_stats(recordings, lane_width_m=3.5, name="simulation")
+    assert result.distances == pytest.approx(goal_distances(compare_stats(pooled, real)))
+    with pytest.raises(ConfigError, match="repeats must be"):
+        calibrate(BASE, real, tmp_path / "x.toml", trials=1, repeats=0)
+
+
 def test_the_reference_parameters_score_better_than_others(real: TrafficStats) -> None:
     """The objective calibrates: the run's own parameters (another seed) match its
     statistics better than a run of very different traffic does."""

@@ -140,6 +140,7 @@ def calibrate(
     *,
     trials: int,
     thin: int = 1,
+    repeats: int = 1,
     lane_width_m: float = 3.7,
     jobs: int = 1,
     seed: int = 0,
@@ -155,6 +156,9 @@ def calibrate(
     ``thin`` keeps one simulated vehicle in ``thin`` before the statistics (the real data
     may hold a sample of the vehicles: headways and scenes are then compared like for
     like). A rerun with the same ``out`` resumes the study (same base and real data only).
+    ``repeats`` > 1 simulates every trial with that many seeds (``seed``, ``seed + 1``, ...)
+    and scores their pooled statistics: a short run's traffic depends on its seed (when the
+    stop-and-go starts), and one seed's score flatters the parameters that happened to fit it.
     ``warm_start``: the journal of an earlier study (``FILE.study.log``) whose ``warm_trials``
     best completed trials, rescored with today's ``score``, are run first (once per study).
     """
@@ -169,6 +173,8 @@ def calibrate(
         raise ConfigError(f"calibrate: trials must be an integer >= 1, got {trials!r}")
     if not (isinstance(thin, int) and thin >= 1):
         raise ConfigError(f"calibrate: thin must be an integer >= 1, got {thin!r}")
+    if not (isinstance(repeats, int) and repeats >= 1):
+        raise ConfigError(f"calibrate: repeats must be an integer >= 1, got {repeats!r}")
     if jobs < 1:
         raise ConfigError(f"calibrate: jobs must be >= 1, got {jobs!r}")
     space = search_space(base)
@@ -183,6 +189,7 @@ def calibrate(
             "real": real.name,
             "thin": thin,
             "seed": seed,
+            "repeats": repeats,
             "score": SCORE,
         },
         sort_keys=True,
@@ -214,11 +221,13 @@ def calibrate(
 
     def objective(trial: optuna.Trial) -> float:
         params = _suggest(trial, space)
-        config = dataclasses.replace(base, **params)
         folder = workdir / f"trial-{trial.number}"
+        recordings = []
         try:
-            simulate(config, folder, progress=False)
-            recordings = read_sumo(folder)
+            for k in range(repeats):
+                config = dataclasses.replace(base, **params, seed=base.seed + k)
+                simulate(config, folder / f"seed-{k}", progress=False)
+                recordings += read_sumo(folder / f"seed-{k}")
             stats = traffic_stats(
                 recordings, lane_width_m=lane_width_m, thin=thin, seed=seed, name="simulation"
             )
@@ -261,7 +270,7 @@ def calibrate(
         out=out,
         study=journal,
     )
-    atomic_write_text(out, calibrated_toml(result, real_name=real.name, thin=thin))
+    atomic_write_text(out, calibrated_toml(result, real_name=real.name, thin=thin, repeats=repeats))
     return result
 
 
@@ -331,13 +340,16 @@ def _completed(study: Any) -> int:
     return sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
 
 
-def calibrated_toml(result: CalibrationResult, *, real_name: str, thin: int) -> str:
+def calibrated_toml(
+    result: CalibrationResult, *, real_name: str, thin: int, repeats: int = 1
+) -> str:
     """The config file of a calibration: a comment with its figures, ``[data]``, and
     ``[simulation]``."""
     met = goals_met(result.distances)
     head = [
         f"# Calibrated by `sammp-ext calibrate` against {real_name!r} (simulation thinned 1 in "
-        f"{thin}): {result.trials} trials, best #{result.best_trial}, score {result.score:.3f}.",
+        f"{thin}, {repeats} seed(s) pooled per trial): {result.trials} trials, best "
+        f"#{result.best_trial}, score {result.score:.3f}.",
         "# Goal distances (KS, or relative error):",
         *(
             f"#   {name}: {result.distances[name]:.3f} (goal {goal:.2f}, "
