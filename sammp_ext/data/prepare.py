@@ -326,6 +326,27 @@ def _describe_recording(index: int, recording: Recording, built: RecordingScenes
     }
 
 
+def source_options(config: Config) -> dict[str, Any]:
+    """The reader options of ``config.data``: ``hz`` and ``units`` of a tracks file (hz
+    checked), the NGSIM CAD lane folder."""
+    kind = config.data.source
+    if kind == "tracks":
+        hz = config.data.hz
+        if not (math.isfinite(hz) and hz > 0):
+            raise ConfigError(f"data.hz (--hz): expected a frame rate > 0 [Hz], got {hz!r}")
+        return {"hz": hz, "units": config.data.units}
+    if kind == "ngsim" and config.data.lanes_dir:
+        return {"lanes_dir": config.data.lanes_dir}
+    return {}
+
+
+def progress_option(kind: str, progress: bool) -> dict[str, bool]:
+    """``{"progress": progress}`` for readers that show one, else nothing."""
+    return (
+        {"progress": progress} if "progress" in inspect.signature(reader(kind)).parameters else {}
+    )
+
+
 def prepare_from_config(
     config: Config,
     raw: str | Path | None = None,
@@ -344,19 +365,12 @@ def prepare_from_config(
     raw = Path(raw)
     out = Path(out if out is not None else config.data.cache)
     kind = config.data.source
-    options: dict[str, Any] = {}
+    options = source_options(config)
     sources = [raw]
-    if kind == "tracks":
-        hz = config.data.hz
-        if not (math.isfinite(hz) and hz > 0):
-            raise ConfigError(f"data.hz (--hz): expected a frame rate > 0 [Hz], got {hz!r}")
-        options = {"hz": hz, "units": config.data.units}
-    elif kind == "ngsim" and config.data.lanes_dir:
-        options = {"lanes_dir": config.data.lanes_dir}
-        sources.append(Path(config.data.lanes_dir))  # its CAD files are inputs too
+    if "lanes_dir" in options:
+        sources.append(Path(options["lanes_dir"]))  # its CAD files are inputs too
     # progress only shows; it is no input of the cache (not in the fingerprint)
-    takes_progress = "progress" in inspect.signature(reader(kind)).parameters
-    shown = {"progress": progress} if takes_progress else {}
+    shown = progress_option(kind, progress)
     result = prepare(
         lambda: iter_source(kind, raw, **options, **shown),
         out,

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,6 +71,11 @@ def _flatten(table: Mapping[str, Any], where: str) -> tuple[tuple[str, Any], ...
     return tuple(out)
 
 
+def _beside(path: Path, relative: str) -> Path:
+    """``relative`` to the experiment file's folder, ``..`` folded (for readable paths)."""
+    return Path(os.path.normpath(path.parent / relative))
+
+
 def load_transfer(path: str | Path) -> TransferExperiment:
     """Read an experiment file; every run's config is built once here, so a bad key fails
     before anything trains."""
@@ -93,9 +99,9 @@ def load_transfer(path: str | Path) -> TransferExperiment:
         path=path,
         description=str(raw.get("description", "")),
         seeds=tuple(seeds),
-        sim=path.parent / raw["sim"],
-        real=path.parent / raw["real"],
-        out=path.parent / raw["out"],
+        sim=_beside(path, raw["sim"]),
+        real=_beside(path, raw["real"]),
+        out=_beside(path, raw["out"]),
         finetune=_flatten(raw.get("finetune", {}), f"{path}: finetune"),
         variants={
             name: _flatten(values, f"{path}: variants.{name}") for name, values in variants.items()

@@ -84,18 +84,11 @@ def load_recordings_for_stats(
 
 
 def _read_raw(path: Path, config: Config) -> list[Recording]:
+    from sammp_ext.data.prepare import progress_option, source_options
     from sammp_ext.data.sources import read_source
 
     kind = config.data.source
-    options: dict[str, Any] = {}
-    if kind == "tracks":
-        options = {"hz": config.data.hz, "units": config.data.units}
-    elif kind == "ngsim":
-        options = {"progress": False}
-        if config.data.lanes_dir:
-            options["lanes_dir"] = config.data.lanes_dir
-    elif kind == "deo-mat":
-        options = {"progress": False}
+    options = {**source_options(config), **progress_option(kind, False)}
     try:
         return read_source(kind, path, **options)
     except DataError as error:
