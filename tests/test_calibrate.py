@@ -167,6 +167,44 @@ def test_the_reference_parameters_score_better_than_others(real: TrafficStats) -
         assert same < distance(other, Path(tmp) / "other")
 
 
+def test_a_killed_calibration_leaves_a_resumable_study_and_no_toml(
+    real: TrafficStats, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sammp_ext.stats as stats_module
+
+    out = tmp_path / "killed.toml"
+    calls = {"n": 0}
+    original = stats_module.traffic_stats
+
+    def interrupted(*args: object, **kwargs: object) -> TrafficStats:
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # as a Ctrl-C or a kill in the middle of trial 2
+        return original(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(stats_module, "traffic_stats", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        calibrate(BASE, real, out, trials=3, lane_width_m=3.5, progress=False)
+    assert not out.exists() and study_path(out).is_file()
+    assert not list(tmp_path.glob(".killed.toml.trials.*"))
+    monkeypatch.setattr(stats_module, "traffic_stats", original)
+    resumed = calibrate(BASE, real, out, trials=3, lane_width_m=3.5, progress=False)
+    assert resumed.trials == 3 and load_config(out).simulation == resumed.config
+
+
+def test_sumo_failing_on_every_trial_is_a_clear_error(
+    real: TrafficStats, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sammp_ext.errors import SammpError
+    from sammp_ext.simulation import run
+
+    arguments = run.sumo_arguments
+    monkeypatch.setattr(run, "sumo_arguments", lambda *a: [*arguments(*a), "--no-such-option"])
+    with pytest.raises(SammpError, match=r"no trial completed.*sumo failed"):
+        calibrate(BASE, real, tmp_path / "f.toml", trials=2, progress=False)
+    assert not (tmp_path / "f.toml").exists()
+
+
 @pytest.mark.parametrize(
     ("argv", "match"),
     [

@@ -220,6 +220,13 @@ def calibrate(
     workdir = Path(tempfile.mkdtemp(prefix=f".{out.name}.trials.", dir=out.parent))
 
     def objective(trial: optuna.Trial) -> float:
+        try:
+            return run_trial(trial)
+        except SumoError as exc:  # kept with the trial: the message names the cause
+            trial.set_user_attr("failure", str(exc)[-2000:])
+            raise
+
+    def run_trial(trial: optuna.Trial) -> float:
         params = _suggest(trial, space)
         folder = workdir / f"trial-{trial.number}"
         recordings = []
@@ -256,7 +263,7 @@ def calibrate(
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if not complete:
         failed = [t for t in study.trials if t.state == optuna.trial.TrialState.FAIL]
-        reason = failed[-1].system_attrs.get("fail_reason", "") if failed else ""
+        reason = failed[-1].user_attrs.get("failure", "") if failed else ""
         raise SammpError(f"calibrate: no trial completed; the last failure: {reason}")
     best = min(complete, key=lambda t: float(t.value if t.value is not None else math.inf))
     config = dataclasses.replace(base, **_params(best.params))
