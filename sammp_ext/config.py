@@ -55,6 +55,7 @@ class ScenesConfig:
     split_val: float = 0.8  # ... <= round(split_val * max id) validation, the rest test
     deo_compat: bool = False  # drop neighbours of another split / short history, as Deo's code
     max_vehicles: int = 40  # cap on vehicles per scene (the nearest are kept)
+    keep_one_in: int = 1  # keep one vehicle in this many per recording (match a sampled set)
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from sammp_ext.data.cache import (
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, build_scenes
 from sammp_ext.data.schema import Recording
 from sammp_ext.data.sources import iter_source, reader
+from sammp_ext.data.thinning import thin_recording
 from sammp_ext.errors import CacheError, ConfigError, DataError
 
 RecordingsOrLoader = Iterable[Recording] | Callable[[], Iterable[Recording]]
@@ -291,6 +292,9 @@ def _add_recording(
     stats: Mapping[str, _SplitStats],
 ) -> dict[str, Any]:
     """Scenes of one recording appended to the cache; its manifest entry."""
+    if scenes.keep_one_in < 1:
+        raise ConfigError(f"scenes.keep_one_in: expected an integer >= 1, got {scenes.keep_one_in}")
+    recording = thin_recording(recording, scenes.keep_one_in)
     built = build_scenes(recording, scenes, lanes)
     if lanes.estimate_centerlines and not recording.centerlines:
         # the lane variant gets lanes on data that has none (a tracker's output, the shared

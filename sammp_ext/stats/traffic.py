@@ -85,7 +85,6 @@ Scalars: ``rows`` and ``vehicles`` (after thinning), ``vehicle_km`` as above.
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -95,6 +94,7 @@ import pyarrow.compute as pc
 
 from sammp_ext.data.scenes import block_sort
 from sammp_ext.data.schema import Recording
+from sammp_ext.data.thinning import thinned_rows
 from sammp_ext.errors import ConfigError, DataError
 
 DISTRIBUTIONS: tuple[str, ...] = (
@@ -351,20 +351,6 @@ def _lanes(
     return np.floor((lat - x0) / width).astype(np.int64) + 1, method
 
 
-def _thin_rows(vid: np.ndarray, thin: int, seed: int, name: str) -> np.ndarray | None:
-    """Row mask keeping ``round(V / thin)`` (>= 1) vehicles drawn uniformly; None for all."""
-    if thin == 1:
-        return None
-    first = np.ones(len(vid), dtype=bool)
-    first[1:] = vid[1:] != vid[:-1]
-    vehicle = np.cumsum(first) - 1
-    count = int(vehicle[-1]) + 1
-    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())])
-    keep = np.zeros(count, dtype=bool)
-    keep[rng.choice(count, max(1, round(count / thin)), replace=False)] = True
-    return keep[vehicle]
-
-
 def _moving_average(values: np.ndarray, half: int) -> np.ndarray:
     """Centred moving average over ``2 * half + 1`` rows (edge rows padded: only rows with
     ``half`` rows of their run on each side are meaningful)."""
@@ -410,7 +396,7 @@ def _recording_stats(recording: Recording, params: dict[str, Any]) -> _Recording
         params["band_origin"],
         order,
     )
-    keep = _thin_rows(vid, params["thin"], params["seed"], recording.name)
+    keep = thinned_rows(vid, params["thin"], params["seed"], recording.name)
     if keep is not None:
         vid, frame, x, y, s, lat, lane = (a[keep] for a in (vid, frame, x, y, s, lat, lane))
     n = len(vid)
