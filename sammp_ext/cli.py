@@ -188,6 +188,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         device=args.device,
         trajectories=args.trajectories,
+        ci=args.ci,
+        resamples=args.resamples,
         progress=not (args.quiet or args.json),
     )
     groups = args.group or ["ego"]
@@ -438,6 +440,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--trajectories", action="store_true", help="also score the runs' OT-tracked trajectories"
     )
+    p.add_argument(
+        "--ci",
+        type=float,
+        nargs="?",
+        const=0.95,
+        default=0.0,
+        metavar="LEVEL",
+        help="bootstrap interval over test scenes of every figure (--ci: 95 %%; --ci 0.9 ...)",
+    )
+    p.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples (--ci)")
     _add_threads_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_evaluate)

@@ -50,6 +50,10 @@ class EvaluationResult:
     scenes: int = 0
     # OT-tracked trajectory sets, per run: ``SET_INDICATORS`` (see metrics.trajectory_set)
     trajectory_rows: dict[str, dict[str, dict[str, list[float]]]] = field(default_factory=dict)
+    # with ``ci``: intervals[name][group]["ci_low" | "ci_high"][indicator], a list over horizons
+    intervals: dict[str, dict[str, dict[str, dict[str, list[float]]]]] = field(default_factory=dict)
+    ci: float = 0.0  # the intervals' level (0: none)
+    resamples: int = 0
 
     def as_json(self, group: Group = "ego") -> dict[str, Any]:
         """``{"horizons_s": [...], "rows": {NAME: {"mnll": [...], "rmse": ...}}}``; NaN
@@ -67,6 +71,12 @@ class EvaluationResult:
             "group": group,
             "rows": plain(self.rows, INDICATORS),
         }
+        if self.intervals:
+            out["ci"] = {"level": self.ci, "resamples": self.resamples, "over": "scenes"}
+            for name, row in out["rows"].items():
+                for bound in ("ci_low", "ci_high"):
+                    values = self.intervals[name][group][bound]
+                    row[bound] = {k: [_finite_or_none(v) for v in values[k]] for k in INDICATORS}
         if self.trajectory_rows:
             out["trajectory_rows"] = plain(self.trajectory_rows, SET_INDICATORS)
         return out
@@ -119,6 +129,8 @@ def evaluate(
     device: str = "auto",
     horizons_s: Sequence[float] = PAPER_HORIZONS_S,
     trajectories: TrackingParams | bool = False,
+    ci: float = 0.0,
+    resamples: int = 1000,
     progress: bool = True,
 ) -> EvaluationResult:
     """Evaluate trained runs (folders or checkpoint files) and, when ``baseline`` is True
@@ -129,7 +141,13 @@ def evaluate(
     ``trajectories`` (True or ``TrackingParams``): also track every run's forecasts by OT
     and score the trajectory sets (minADE, minFDE, MR, and RMSE/FDE of the most probable
     tracked trajectory, beside the component-index rule of ``rows``).
+    ``ci`` (a level in (0, 1), e.g. 0.95): also the percentile bootstrap interval over test
+    scenes of every indicator and horizon (``resamples``, seed 0), in ``intervals``.
     """
+    if not (ci == 0 or 0 < ci < 1):
+        raise SammpError(f"evaluate: ci must be 0 (none) or a level in (0, 1), got {ci}")
+    if ci and resamples < 1:
+        raise SammpError(f"evaluate: resamples must be >= 1, got {resamples}")
     if not runs and baseline is False:
         raise SammpError("evaluate: give a run, the baseline, or both")
     torch_device = resolve_device(device)
@@ -149,7 +167,9 @@ def evaluate(
     cv = fit_baseline(cache, progress=progress) if baseline is True else baseline or None
 
     def accumulator(rule: Rule, sigma_min: float) -> MetricAccumulator:
-        return MetricAccumulator(horizons_s, rate_hz=rate_hz, rule=rule, sigma_min=sigma_min)
+        return MetricAccumulator(
+            horizons_s, rate_hz=rate_hz, rule=rule, sigma_min=sigma_min, keep_scenes=ci > 0
+        )
 
     accs = {
         n: accumulator(c.model.most_probable, c.model.sigma_min) for n, (_, c) in models.items()
@@ -186,14 +206,25 @@ def evaluate(
                 accs["cv"].update(
                     mixture, batch.fut, batch.fut_mask, batch.agent_mask, batch.ego_index
                 )
-    result = EvaluationResult(horizons_s=tuple(horizons_s), split=split, scenes=scenes)
+    result = EvaluationResult(
+        horizons_s=tuple(horizons_s),
+        split=split,
+        scenes=scenes,
+        ci=ci,
+        resamples=resamples if ci else 0,
+    )
     result.trajectory_rows.update({name: acc.result() for name, acc in set_accs.items()})
     for name, acc in accs.items():
-        out = acc.result()
+        out = acc.result(ci, resamples=resamples)
         result.rows[name] = {
             group: {k: [float(v) for v in out[group][k]] for k in INDICATORS}
             for group in ("ego", "all")
         }
+        if ci:
+            result.intervals[name] = {
+                group: {bound: out[group][bound] for bound in ("ci_low", "ci_high")}
+                for group in ("ego", "all")
+            }
     return result
 
 
@@ -223,8 +254,16 @@ _LABELS = {
 def format_table(result: EvaluationResult, group: Group = "ego") -> str:
     """The paper's layout: a row per indicator and model, a column per horizon (markdown)."""
     who = "ego vehicle" if group == "ego" else "all agents"
-    lines = [f"{result.split} split, {result.scenes} scenes, {who}", ""]
-    lines += _table(result.horizons_s, result.rows, INDICATORS, group, suffix="")
+    head = f"{result.split} split, {result.scenes} scenes, {who}"
+    if result.intervals:
+        head += (
+            f"; [low, high]: {result.ci:.0%} percentile bootstrap interval over the "
+            f"{result.scenes} scenes ({result.resamples} resamples)"
+        )
+    lines = [head, ""]
+    lines += _table(
+        result.horizons_s, result.rows, INDICATORS, group, suffix="", intervals=result.intervals
+    )
     if result.trajectory_rows:
         lines += [
             "",
@@ -242,13 +281,22 @@ def _table(
     keys: Sequence[str],
     group: Group,
     suffix: str,
+    intervals: dict[str, dict[str, dict[str, dict[str, list[float]]]]] | None = None,
 ) -> list[str]:
     heads = [f"{_plain_number(h)} s" for h in horizons_s]
     lines = ["| indicator | model | " + " | ".join(heads) + " |", "|---|---|" + "---|" * len(heads)]
     for key in keys:
         for name, row in rows.items():
-            values = " | ".join(_format_value(key, v) for v in row[group][key])
-            lines.append(f"| {_LABELS[key]} | {name}{suffix} | {values} |")
+            cells = [_format_value(key, v) for v in row[group][key]]
+            if intervals:
+                bounds = intervals[name][group]
+                cells = [
+                    f"{c} [{_format_value(key, lo)}, {_format_value(key, hi)}]"
+                    for c, lo, hi in zip(
+                        cells, bounds["ci_low"][key], bounds["ci_high"][key], strict=True
+                    )
+                ]
+            lines.append(f"| {_LABELS[key]} | {name}{suffix} | {' | '.join(cells)} |")
     return lines
 
 

@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 from sammp_ext.losses.mixture_nll import check_mixture_shapes, mixture_nll
+from sammp_ext.metrics.bootstrap import bootstrap_ratio_interval
 from sammp_ext.metrics.horizons import PAPER_HORIZONS_S, horizon_steps
 from sammp_ext.metrics.indicators import (
     ego_mask,
@@ -35,6 +36,8 @@ class MetricAccumulator:
             see ``sammp_ext.metrics.most_probable``), with the future mask as valid steps.
         miss_threshold_m: MR counts a miss when the closest component is farther [m].
         sigma_min: sigmas are clipped at this in the MNLL [m] (the training loss's clip).
+        keep_scenes: also keep each scene's sums at the horizons, so that ``result`` can
+            give bootstrap intervals over scenes (``ci``); memory grows with the scenes.
     """
 
     def __init__(
@@ -45,6 +48,7 @@ class MetricAccumulator:
         rule: Rule = "last",
         miss_threshold_m: float = 2.0,
         sigma_min: float = 0.1,
+        keep_scenes: bool = False,
     ) -> None:
         if rule not in ("last", "mean"):
             raise ValueError(f"rule: expected 'last' or 'mean', got {rule!r}")
@@ -56,6 +60,9 @@ class MetricAccumulator:
         self._T: int | None = None
         self._sums: dict[str, dict[str, Tensor]] = {}
         self._counts: dict[str, Tensor] = {}
+        self.keep_scenes = keep_scenes
+        # group -> quantity (and "count") -> per-batch (B, H) arrays at the horizon steps
+        self._scenes: dict[str, dict[str, list[np.ndarray]]] = {}
 
     @torch.no_grad()
     def update(
@@ -115,8 +122,20 @@ class MetricAccumulator:
             self._counts[group] = (
                 self._counts.get(group, torch.zeros(T, dtype=torch.int64)) + count.cpu()
             )
+            if self.keep_scenes:
+                self._keep_scene_sums(group, values, mask)
 
-    def result(self) -> dict[str, Any]:
+    def _keep_scene_sums(self, group: str, values: dict[str, Tensor], mask: Tensor) -> None:
+        """Per scene (B, H): each quantity's sum over the scene's agents at the horizons."""
+        index = torch.as_tensor(self.steps, device=mask.device)
+        m = mask[..., index]
+        kept = self._scenes.setdefault(group, {k: [] for k in (*_SUMS, "count")})
+        for name, v in values.items():
+            picked = torch.where(m, v[..., index].to(torch.float64), 0.0).sum(dim=1)
+            kept[name].append(picked.cpu().numpy())
+        kept["count"].append(m.sum(dim=1).cpu().numpy())
+
+    def result(self, ci: float = 0.0, *, resamples: int = 1000, seed: int = 0) -> dict[str, Any]:
         """The indicators at each horizon, as plain floats (NaN where no entry counted)::
 
             {"horizons_s": [...], "steps": [...],
@@ -124,8 +143,12 @@ class MetricAccumulator:
              "all": {...}}
 
         rmse and fde in metres, mr in [0, 1], mnll in nats (density per m^2), count the
-        number of (agent, step) entries N behind each value.
+        number of (agent, step) entries N behind each value. With ``ci`` (a level in (0, 1),
+        needs ``keep_scenes``), each group also has ``ci_low`` and ``ci_high``: per
+        indicator, the percentile bootstrap interval over scenes (``resamples``, ``seed``).
         """
+        if ci and not self.keep_scenes:
+            raise ValueError("MetricAccumulator.result(ci=...): build it with keep_scenes=True")
         if self._T is None:
             raise ValueError("MetricAccumulator.result(): no batch was added (call update first)")
         index = torch.as_tensor(self.steps)
@@ -140,4 +163,29 @@ class MetricAccumulator:
                 "mr": mean["miss"].tolist(),
                 "count": count.tolist(),
             }
+            if ci:
+                out[group].update(self._intervals(group, ci, resamples, seed))
         return out
+
+    def _intervals(
+        self, group: str, level: float, resamples: int, seed: int
+    ) -> dict[str, dict[str, list[float]]]:
+        kept = {k: np.concatenate(v) for k, v in self._scenes[group].items()}
+        low: dict[str, list[float]] = {}
+        high: dict[str, list[float]] = {}
+        for indicator, name in (
+            ("mnll", "nll"),
+            ("rmse", "sq_err"),
+            ("fde", "err"),
+            ("mr", "miss"),
+        ):
+            lo, hi = bootstrap_ratio_interval(
+                kept[name],
+                kept["count"],
+                level=level,
+                resamples=resamples,
+                seed=seed,
+                sqrt=indicator == "rmse",
+            )
+            low[indicator], high[indicator] = lo.tolist(), hi.tolist()
+        return {"ci_low": low, "ci_high": high}

@@ -1,0 +1,64 @@
+"""Scene-bootstrap intervals against scipy.stats.bootstrap and closed-form properties."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from sammp_ext.metrics.bootstrap import bootstrap_ratio_interval
+
+
+def test_matches_scipy_percentile_bootstrap_of_the_ratio() -> None:
+    rng = np.random.default_rng(1)
+    counts = rng.integers(1, 6, size=(400, 1)).astype(float)
+    sums = counts * rng.normal(2.0, 1.0, size=(400, 1))
+    low, high = bootstrap_ratio_interval(sums, counts, resamples=4000, seed=3)
+    ref = stats.bootstrap(
+        (sums[:, 0], counts[:, 0]),
+        lambda a, b, axis=-1: a.sum(axis=axis) / b.sum(axis=axis),
+        paired=True,
+        vectorized=True,
+        n_resamples=4000,
+        method="percentile",
+        random_state=5,
+    ).confidence_interval
+    # two Monte Carlo estimates of the same percentiles
+    width = ref.high - ref.low
+    assert low[0] == pytest.approx(ref.low, abs=0.05 * width)
+    assert high[0] == pytest.approx(ref.high, abs=0.05 * width)
+
+
+def test_the_interval_holds_the_estimate_and_shrinks_with_more_scenes() -> None:
+    rng = np.random.default_rng(0)
+
+    def width(n: int) -> float:
+        counts = np.ones((n, 2))
+        sums = rng.normal(1.0, 1.0, size=(n, 2))
+        low, high = bootstrap_ratio_interval(sums, counts, resamples=500)
+        estimate = sums.sum(axis=0) / counts.sum(axis=0)
+        assert np.all(low <= estimate) and np.all(estimate <= high)
+        return float(np.mean(high - low))
+
+    small, large = width(100), width(10_000)
+    # the standard error goes as 1 / sqrt(n): 100 x the scenes, about a tenth of the width
+    assert large == pytest.approx(small / 10, rel=0.3)
+
+
+def test_identical_scenes_give_a_point_and_sqrt_is_applied() -> None:
+    sums = np.full((50, 3), 4.0)
+    counts = np.full((50, 3), 2.0)
+    low, high = bootstrap_ratio_interval(sums, counts, resamples=50, sqrt=True)
+    np.testing.assert_allclose(low, np.sqrt(2.0))
+    np.testing.assert_allclose(high, np.sqrt(2.0))
+
+
+def test_deterministic_for_a_seed_and_bad_input_refused() -> None:
+    sums, counts = np.arange(20.0).reshape(10, 2), np.ones((10, 2))
+    a = bootstrap_ratio_interval(sums, counts, resamples=100, seed=7)
+    b = bootstrap_ratio_interval(sums, counts, resamples=100, seed=7)
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="level"):
+        bootstrap_ratio_interval(sums, counts, level=1.5)
+    with pytest.raises(ValueError, match=r"\(S, H\)"):
+        bootstrap_ratio_interval(sums[:, 0], counts[:, 0])
