@@ -12,13 +12,13 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+from needs_sumo import skip_without_sumo
 
 from sammp_ext.cli import main
 from sammp_ext.config import SimulationConfig, load_config
 from sammp_ext.data.sources.sumo import read_sumo
 from sammp_ext.errors import ConfigError
-from sammp_ext.simulation import SumoError, simulate
-from sammp_ext.simulation.binaries import find_binary
+from sammp_ext.simulation import simulate
 from sammp_ext.simulation.calibrate import (
     GOALS,
     SEARCH_SPACE,
@@ -30,10 +30,7 @@ from sammp_ext.simulation.calibrate import (
 )
 from sammp_ext.stats import TrafficStats, traffic_stats
 
-try:
-    find_binary("sumo")
-except SumoError as exc:
-    pytest.skip(f"SUMO is not installed: {exc}", allow_module_level=True)
+skip_without_sumo()
 
 BASE = SimulationConfig(
     scenario="us101",

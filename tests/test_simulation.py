@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+from needs_sumo import skip_without_sumo
 
 from sammp_ext.config import SimulationConfig
 from sammp_ext.data.schema import Recording
@@ -22,10 +23,7 @@ from sammp_ext.simulation import SimulationResult, SumoError, simulate
 from sammp_ext.simulation.binaries import find_binary
 from sammp_ext.simulation.scenarios import LANE_WIDTH_M
 
-try:
-    find_binary("sumo")
-except SumoError as exc:
-    pytest.skip(f"SUMO is not installed: {exc}", allow_module_level=True)
+skip_without_sumo()
 
 SECONDS, WARMUP = 30.0, 10.0
 

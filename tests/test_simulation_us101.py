@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from needs_sumo import skip_without_sumo
 
 from sammp_ext.config import SimulationConfig
 from sammp_ext.data.sources.sumo import read_sumo
 from sammp_ext.errors import ConfigError
-from sammp_ext.simulation import SumoError, simulate, simulation_is_current
-from sammp_ext.simulation.binaries import find_binary
+from sammp_ext.simulation import simulate, simulation_is_current
 from sammp_ext.simulation.demand import routes_xml
 from sammp_ext.simulation.scenarios import (
     US101_AUX_END_M,
@@ -31,10 +31,7 @@ from sammp_ext.simulation.scenarios import (
     us101,
 )
 
-try:
-    find_binary("sumo")
-except SumoError as exc:
-    pytest.skip(f"SUMO is not installed: {exc}", allow_module_level=True)
+skip_without_sumo()
 
 
 def _config(**kw: object) -> SimulationConfig:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from needs_sumo import skip_without_sumo
 
 from sammp_ext.cli import main
 from sammp_ext.config import load_config
@@ -21,13 +22,9 @@ from sammp_ext.data.sources.sumo import read_sumo
 from sammp_ext.errors import ConfigError
 from sammp_ext.experiments.transfer import load_transfer, run_transfer
 from sammp_ext.metrics.intervals import seed_interval
-from sammp_ext.simulation import SumoError, simulate
-from sammp_ext.simulation.binaries import find_binary
+from sammp_ext.simulation import simulate
 
-try:
-    find_binary("sumo")
-except SumoError as exc:
-    pytest.skip(f"SUMO is not installed: {exc}", allow_module_level=True)
+skip_without_sumo()
 
 SIM = """
 [data]
