@@ -124,8 +124,52 @@ def summary_table(rows: Sequence[Row], horizons: Sequence[float]) -> str:
     return "\n".join(lines)
 
 
+def welch_table(
+    records: Sequence[RunRecord],
+    variants: Sequence[str],
+    horizons: Sequence[float],
+    level: float = 0.05,
+) -> str:
+    """Every variant against the first, per indicator of ``PLOTTED`` and horizon: the
+    difference of the seed means and Welch's t-test over seeds (unequal variances, two-sided,
+    ``scipy.stats.ttest_ind(equal_var=False)``); ``*`` where p < ``level``. Needs >= 2 seeds
+    on both sides ("-" otherwise). Seeds only: the scenes' own spread is not in it."""
+    from scipy import stats
+
+    reference, others = variants[0], variants[1:]
+    heads = [f"{_LABELS[k]} {h:g} s" for k in PLOTTED for h in horizons]
+    lines = [
+        f"| variant - {reference} | " + " | ".join(heads) + " |",
+        "|---|" + "---:|" * len(heads),
+    ]
+
+    def values(variant: str, indicator: str, i: int) -> np.ndarray:
+        return np.array(
+            [r.metrics[GROUP][indicator][i] for r in records if r.variant == variant], float
+        )
+
+    for other in others:
+        cells = []
+        for indicator in PLOTTED:
+            for i in range(len(horizons)):
+                a, b = values(other, indicator, i), values(reference, indicator, i)
+                a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+                if len(a) < 2 or len(b) < 2:
+                    cells.append("-")
+                    continue
+                p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+                mark = "*" if p < level else ""
+                cells.append(f"{a.mean() - b.mean():+.2f} (p {p:.2f}){mark}")
+        lines.append(f"| {other} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def markdown_text(
-    ablation: Ablation, rows: Sequence[Row], horizons: Sequence[float], failures: Sequence[str]
+    ablation: Ablation,
+    rows: Sequence[Row],
+    horizons: Sequence[float],
+    failures: Sequence[str],
+    records: Sequence[RunRecord] = (),
 ) -> str:
     common = ", ".join(f"`{k} = {value_text(v)}`" for k, v in ablation.common) or "none"
     lines = [f"# Ablation `{ablation.name}`", ""]
@@ -157,9 +201,29 @@ def markdown_text(
             ]
             lines.append(f"| {row['variant']} | " + " | ".join(cells) + " |")
         lines.append("")
+    if records:
+        lines += _significance_section(ablation, records, horizons)
     if failures:
         lines += ["## Failed runs", "", *(f"- {f}" for f in failures), ""]
     return "\n".join(lines)
+
+
+def _significance_section(
+    ablation: Ablation, records: Sequence[RunRecord], horizons: Sequence[float]
+) -> list[str]:
+    names = [v.name for v in ablation.variants]
+    if len(names) < 2:
+        return []
+    return [
+        f"## Against `{names[0]}`",
+        "",
+        f"Difference of the seed means (variant - {names[0]}) and Welch's t-test over the seeds "
+        "(two-sided); * where p < 0.05. The seeds' spread only: a difference within the test "
+        "scenes' own spread (`sammp-ext evaluate --ci`) is not a result either.",
+        "",
+        welch_table(records, names, horizons),
+        "",
+    ]
 
 
 def _atomic_png(fig: Any, path: Path) -> None:
@@ -211,6 +275,6 @@ def write_reports(
     horizons = horizons_of(records)
     paths = (out / CSV_FILE, out / MD_FILE, out / PLOT_FILE)
     atomic_write_text(paths[0], csv_text(rows))
-    atomic_write_text(paths[1], markdown_text(ablation, rows, horizons, failures))
+    atomic_write_text(paths[1], markdown_text(ablation, rows, horizons, failures, records))
     plot(ablation, records, rows, paths[2])
     return rows, paths
