@@ -156,7 +156,7 @@ def calibrate(
     ``thin`` keeps one simulated vehicle in ``thin`` before the statistics (the real data
     may hold a sample of the vehicles: headways and scenes are then compared like for
     like). A rerun with the same ``out`` resumes the study (same base and real data only).
-    ``repeats`` > 1 simulates every trial with that many seeds (``seed``, ``seed + 1``, ...)
+    ``repeats`` > 1 simulates every trial with that many SUMO seeds (``base.seed``, + 1, ...)
     and scores their pooled statistics: a short run's traffic depends on its seed (when the
     stop-and-go starts), and one seed's score flatters the parameters that happened to fit it.
     ``warm_start``: the journal of an earlier study (``FILE.study.log``) whose ``warm_trials``
