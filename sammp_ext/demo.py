@@ -18,6 +18,7 @@ from sammp_ext.config import Config, atomic_write_text, load_config, write_confi
 from sammp_ext.data.dataset import SceneDataset, iter_batches
 from sammp_ext.data.prepare import prepare_from_config
 from sammp_ext.evaluation import evaluate, format_table
+from sammp_ext.io import up_to_date
 from sammp_ext.plots.run import plot_run_curves, plot_scene
 from sammp_ext.simulation import simulate, simulation_is_current
 from sammp_ext.track import track_split
@@ -68,7 +69,7 @@ def run_demo(
         lines.append(f"training {summary}")
     evaluation = out / "evaluation.md"
     sources = [cache_dir / "manifest.json", *(run / LAST for run in runs)]
-    if _up_to_date(evaluation, *sources) and _up_to_date(out / "evaluation.json", *sources):
+    if up_to_date(evaluation, *sources) and up_to_date(out / "evaluation.json", *sources):
         table = evaluation.read_text().rstrip("\n")
         lines.append(f"evaluation: up to date in {evaluation} (reused)")
     else:
@@ -79,7 +80,7 @@ def run_demo(
     lines += ["", table, ""]
     base_run, lane_run = runs
     trajectories = out / "trajectories.parquet"
-    if _up_to_date(trajectories, lane_run / LAST):
+    if up_to_date(trajectories, lane_run / LAST):
         lines.append(f"trajectories: up to date in {trajectories} (reused)")
     else:
         track_split(
@@ -96,11 +97,6 @@ def run_demo(
     for path in sorted(p for p in out.rglob("*") if p.is_file()):
         lines.append(f"  {path}")
     return "\n".join(lines)
-
-
-def _up_to_date(output: Path, *sources: Path) -> bool:
-    """``output`` exists and is not older than any of ``sources``."""
-    return output.is_file() and all(output.stat().st_mtime >= s.stat().st_mtime for s in sources)
 
 
 def busiest_scene(cache: Path, split: str = "test", pool: int = FIGURE_SCENE_POOL) -> int:

@@ -35,6 +35,7 @@ from typing import Any
 
 from sammp_ext.config import Config, atomic_write_text, load_config, read_toml
 from sammp_ext.errors import ConfigError
+from sammp_ext.io import up_to_date
 from sammp_ext.metrics.intervals import SeedInterval, seed_interval
 
 REGIMES = ("sim", "real", "sim2real")
@@ -146,6 +147,7 @@ def run_transfer(
     from sammp_ext.data.prepare import prepare_from_config
     from sammp_ext.evaluation import evaluate
     from sammp_ext.simulation import simulate, simulation_is_current
+    from sammp_ext.training.checkpoint import LAST
     from sammp_ext.training.parallel import train_runs
 
     sim, real = load_config(experiment.sim), load_config(experiment.real)
@@ -166,7 +168,7 @@ def run_transfer(
         train_runs(todo, jobs=jobs, progress=progress)
         runs += [run for _, _, run in todo]
     evaluation = experiment.out / "evaluation.json"
-    if _stale(evaluation, [r / "last.pt" for r in runs]):
+    if not up_to_date(evaluation, *(r / LAST for r in runs)):
         result = evaluate(runs, cache=real.data.cache, baseline=True, progress=progress)
         atomic_write_text(evaluation, json.dumps(result.as_json("ego")) + "\n")
     scores = json.loads(evaluation.read_text())
@@ -182,10 +184,6 @@ def run_transfer(
     atomic_write_text(files[2], table + "\n")
     plot(summary, scores, files[3])
     return TransferResult(experiment.out, table, files)
-
-
-def _stale(output: Path, sources: Sequence[Path]) -> bool:
-    return not output.is_file() or any(s.stat().st_mtime > output.stat().st_mtime for s in sources)
 
 
 def _interval(values: Sequence[float]) -> dict[str, Any]:

@@ -157,7 +157,8 @@ def check_config(config: SimulationConfig) -> Scenario:
     if config.bottleneck_levels and config.bottleneck_speed_m_s <= 0:
         raise ConfigError(
             "simulation.bottleneck_levels: multiply simulation.bottleneck_speed_m_s, which is "
-            f"0 (no bottleneck); expected a bottleneck speed > 0 with levels {levels!r}"
+            f"0 (no bottleneck); expected a bottleneck speed > 0 with levels "
+            f"{config.bottleneck_levels!r}"
         )
     if config.bottleneck_speed_m_s > 0:
         if scenario.bottleneck_edge is None:
