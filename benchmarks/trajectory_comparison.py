@@ -12,13 +12,16 @@ that change branch with probability 0.1 per step (shuffled). Methods: OT mode tr
 Hungarian on W2) with all 6 chains, and with only their K most probable chains, K the
 number of OT trajectories of that agent (``@K``: the same number of guesses).
 
-With ``--run RUN --data CACHE`` it also scores the test forecasts of a trained run (the
+With ``--run RUN --data CACHE`` it also scores the test forecasts of trained runs (the
 ego vehicles of the first ``--scenes`` test scenes, rounded up to whole batches of 256,
 whose 5 s future is complete), where the true modes are unknown: the same columns without
-the branch ones.
+the branch ones, plus the probability mass off the road (points farther than half a lane
+from every centerline, ``sammp_ext.metrics.off_road``) and the methods again with the
+components below ``--min-weight`` pruned (``prune_components``). ``--run`` repeats: one
+run per seed gives each cell as the mean ± 95 % t half-width over the runs.
 
     .venv/bin/python benchmarks/trajectory_comparison.py --agents 2000 --seed 0 \
-        --run results/merge/runs/lane --data results/merge/cache --scenes 4000
+        --data data/cache/merge --run runs/merge/seed-0 --run runs/merge/seed-1 ...
 """
 
 from __future__ import annotations
@@ -102,25 +105,49 @@ def evaluate(method: str, batch: TrajectoryBatch, data: SyntheticSet) -> Row:
     )
 
 
-def methods(mixtures: np.ndarray) -> dict[str, TrajectoryBatch]:
-    """Every method's trajectories of ``(N, T, M, 6)`` mixtures."""
+def methods(mixtures: np.ndarray, min_weight: float = 0.0) -> dict[str, TrajectoryBatch]:
+    """Every method's trajectories of ``(N, T, M, 6)`` mixtures; with ``min_weight``, also
+    OT and the chains with the components below it pruned."""
     out = {
         "OT modes (gate 1.5 m)": track_modes_batch(mixtures, progress=False),
         "OT modes (no gate)": track_modes_batch(
             mixtures, TrackingParams(gate_lateral=None), progress=False
         ),
     }
+    if min_weight > 0:
+        out[f"OT modes, pruned < {min_weight:g}"] = track_modes_batch(
+            mixtures, TrackingParams(min_weight=min_weight), progress=False
+        )
     k = out["OT modes (gate 1.5 m)"].counts
     for name in BASELINES:
         chains = track_baseline(mixtures, name)
         out[f"{name} (all 6)"] = chains
         out[f"{name} @K"] = top_k(chains, k)
+        if min_weight > 0:
+            out[f"{name}, pruned < {min_weight:g}"] = track_baseline(
+                mixtures, name, min_weight=min_weight
+            )
     return out
 
 
-def model_forecasts(run: Path, cache: Path, scenes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mixtures ``(N, T, M, 6)`` and realised futures ``(N, T, 2)`` [m] of the ego vehicles of
-    the first ``scenes`` test scenes of ``cache`` with a complete future, forecast by ``run``."""
+@dataclass(frozen=True)
+class Forecasts:
+    """Ego forecasts of one run: ``mixtures`` (N, T, M, 6), ``truth`` (N, T, 2), and the
+    lanes ``(N, L, P, 2)`` / ``lane_mask`` (N, L, P) around each ego, all in the scene frame."""
+
+    mixtures: np.ndarray
+    truth: np.ndarray
+    lanes: np.ndarray
+    lane_mask: np.ndarray
+    lane_width_m: float
+
+
+def model_forecasts(run: Path, cache: Path, scenes: int) -> Forecasts:
+    """The ego vehicles of the first ``scenes`` test scenes of ``cache`` with a complete
+    future, forecast by ``run``; lane windows reach 200 m ahead (5 s at 40 m/s), so that
+    a forecast point is off the road only where it leaves the road."""
+    import dataclasses
+
     import torch
 
     from sammp_ext.data.dataset import SceneDataset, iter_batches
@@ -129,23 +156,76 @@ def model_forecasts(run: Path, cache: Path, scenes: int) -> tuple[np.ndarray, np
 
     model, config = load_model(run)
     dataset = SceneDataset(cache, "test", lanes=config.model.lanes, lanes_config=config.lanes)
-    mixtures, truths = [], []
+    long_lanes = dataclasses.replace(config.lanes, ahead_m=200.0, points=60, max_lanes=16)
+    road = SceneDataset(cache, "test", lanes=True, lanes_config=long_lanes)
+    parts: dict[str, list[np.ndarray]] = {"mix": [], "truth": [], "lanes": [], "mask": []}
+    start = 0
     with torch.no_grad():
         for batch in iter_batches(dataset, 256, limit=-(-scenes // 256)):
+            indices = np.arange(start, start + len(batch))
+            start += len(batch)
             ego = batch.fut_mask[:, 0].all(dim=1)
-            mixtures.append(forward(model, batch)[:, 0][ego].double().numpy())
-            truths.append(batch.fut[:, 0][ego].double().numpy())
-    return np.concatenate(mixtures), np.concatenate(truths)
+            around = road.__getitems__(indices)
+            assert around.lanes is not None and around.lane_mask is not None
+            parts["mix"].append(forward(model, batch)[:, 0][ego].double().numpy())
+            parts["truth"].append(batch.fut[:, 0][ego].double().numpy())
+            parts["lanes"].append(around.lanes[ego].double().numpy())
+            parts["mask"].append(around.lane_mask[ego].numpy())
+    width = max(a.shape[1] for a in parts["lanes"])
+
+    def padded(arrays: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate(
+            [np.pad(a, [(0, 0), (0, width - a.shape[1])] + [(0, 0)] * (a.ndim - 2)) for a in arrays]
+        )
+
+    return Forecasts(
+        np.concatenate(parts["mix"]),
+        np.concatenate(parts["truth"]),
+        padded(parts["lanes"]),
+        padded(parts["mask"]),
+        config.lanes.lane_width_m,
+    )
 
 
-def model_rows(run: Path, cache: Path, scenes: int) -> list[Row]:
-    mixtures, truth = model_forecasts(run, cache, scenes)
+MODEL_COLUMNS = (*COLUMNS[:7], "off-road mass", "off-road share")
+
+
+def model_rows(run: Path, cache: Path, scenes: int, min_weight: float) -> list[Row]:
+    """One run's row per method: the first columns of ``COLUMNS`` and the off-road ones
+    (probability mass off the road, and the share of trajectories' points off it)."""
+    from sammp_ext.metrics.off_road import off_road_mass, off_road_points
+
+    f = model_forecasts(run, cache, scenes)
     rows = []
-    for name, batch in methods(mixtures).items():
-        s = score(batch, truth)
+    for name, batch in methods(f.mixtures, min_weight).items():
+        s = score(batch, f.truth)
+        off = off_road_points(
+            batch.positions, batch.agent, f.lanes, f.lane_mask, f.lane_width_m / 2
+        )
+        mass = off_road_mass(off, batch.probability, batch.agent, batch.n_agents)
         values = (s.min_ade, s.min_fde, s.miss, s.top_fde, s.switches, s.count)
-        rows.append(Row(name, tuple(float(np.mean(v)) for v in values)))
+        rows.append(
+            Row(name, (*(float(np.mean(v)) for v in values), float(np.nanmean(mass)), off.mean()))
+        )
     return rows
+
+
+def seed_markdown(per_run: list[list[Row]], columns: tuple[str, ...]) -> str:
+    """Each method's cells as mean ± 95 % t half-width over the runs (``seed_interval``)."""
+    from sammp_ext.metrics.intervals import seed_interval
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for i, row in enumerate(per_run[0]):
+        cells = []
+        for j in range(len(row.values)):
+            iv = seed_interval([rows[i].values[j] for rows in per_run])
+            cells.append(
+                iv.format(
+                    3 if columns[j + 1] in ("MR(2 m)", "off-road mass", "off-road share") else 2
+                )
+            )
+        lines.append(f"| {row.method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def markdown(rows: list[Row], columns: tuple[str, ...] = COLUMNS) -> str:
@@ -222,17 +302,25 @@ def main() -> None:
     parser.add_argument(
         "--figure", type=Path, default=Path("docs/figures/trajectories_examples.png")
     )
-    parser.add_argument("--run", type=Path, help="a trained run to score on its test forecasts")
-    parser.add_argument("--data", type=Path, help="the run's scene cache")
+    parser.add_argument(
+        "--run", type=Path, action="append", help="a trained run (repeat: one per seed)"
+    )
+    parser.add_argument("--data", type=Path, help="the runs' scene cache")
     parser.add_argument("--scenes", type=int, default=4000, help="test scenes of --run")
+    parser.add_argument("--min-weight", type=float, default=0.02, help="pruning threshold")
+    parser.add_argument("--no-synthetic", action="store_true", help="only the runs")
     args = parser.parse_args()
     print(f"`benchmarks/trajectory_comparison.py --agents {args.agents} --seed {args.seed}`\n")
-    if args.run is not None:
+    if args.run:
         if args.data is None:
             parser.error("--run needs --data")
-        print(f"### test forecasts of {args.run} (ego, complete 5 s futures)\n")
-        print(markdown(model_rows(args.run, args.data, args.scenes), COLUMNS[:7]))
+        names = ", ".join(str(r) for r in args.run)
+        print(f"### test forecasts of {names} (ego, complete 5 s futures)\n")
+        per_run = [model_rows(r, args.data, args.scenes, args.min_weight) for r in args.run]
+        print(seed_markdown(per_run, MODEL_COLUMNS))
         print()
+    if args.no_synthetic:
+        return
     for regime, options in REGIMES.items():
         data = synthetic_set(args.agents, seed=args.seed, **options)
         results = methods(data.mixtures)

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import tempfile
 import tomllib
 import types
 import typing
@@ -27,6 +25,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 from sammp_ext.errors import ConfigError
+from sammp_ext.io import atomic_write_text
+
+Frame = Literal["world", "ego_heading"]  # scenes.frame (sammp_ext.models.frame)
+# Keys of [scenes] the model applies when it reads a scene, not the cache when it writes one.
+MODEL_TIME_SCENE_KEYS = ("frame",)
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,7 @@ class ScenesConfig:
     deo_compat: bool = False  # drop neighbours of another split / short history, as Deo's code
     max_vehicles: int = 40  # cap on vehicles per scene (the nearest are kept)
     keep_one_in: int = 1  # keep one vehicle in this many per recording (match a sampled set)
+    frame: Frame = "world"  # the model's frame: as recorded, or turned to the ego's heading
 
 
 @dataclass(frozen=True)
@@ -115,6 +119,7 @@ class ModelConfig:
     layer_norm: bool = False  # layer normalisation after each residual attention
     input_scale_m: float = 10.0  # positions are divided by this before the encoder [m]
     most_probable: Literal["last", "mean"] = "last"  # component picked as the most probable
+    means: Literal["cumsum", "direct"] = "cumsum"  # summed per-step displacements, or direct
 
 
 @dataclass(frozen=True)
@@ -126,6 +131,7 @@ class TrainConfig:
     lr: float = 1e-3  # Adam learning rate
     lr_schedule: Literal["cosine", "exponential"] = "cosine"  # see docs/training.md
     lr_decay: float = 1.0  # exponential schedule: learning rate multiplied by this every epoch
+    warmup_steps: int = 0  # the rate rises linearly from lr / warmup_steps over these steps
     weight_decay: float = 0.0  # Adam weight decay
     grad_clip: float = 5.0  # gradient norm clipping threshold (0 = no clipping)
     seed: int = 0  # seed of weights, shuffling and dropout
@@ -375,21 +381,6 @@ def dumps(config: Config, sections: Iterable[str] | None = None) -> str:
         lines.append(f"\n[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
     return "\n".join(lines) + "\n"
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600 files; outputs are meant to be shared
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_config(config: Config, folder: str | Path) -> Path:

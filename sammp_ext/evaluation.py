@@ -54,6 +54,9 @@ class EvaluationResult:
     intervals: dict[str, dict[str, dict[str, dict[str, list[float]]]]] = field(default_factory=dict)
     ci: float = 0.0  # the intervals' level (0: none)
     resamples: int = 0
+    # with ``scene_sums``: scene_sums[name][group][quantity], (S, H) per-scene sums of
+    # ``MetricAccumulator.scene_sums`` (paired comparisons over the same scenes)
+    scene_sums: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
 
     def as_json(self, group: Group = "ego") -> dict[str, Any]:
         """``{"horizons_s": [...], "rows": {NAME: {"mnll": [...], "rmse": ...}}}``; NaN
@@ -131,6 +134,7 @@ def evaluate(
     trajectories: TrackingParams | bool = False,
     ci: float = 0.0,
     resamples: int = 1000,
+    scene_sums: bool = False,
     progress: bool = True,
 ) -> EvaluationResult:
     """Evaluate trained runs (folders or checkpoint files) and, when ``baseline`` is True
@@ -168,7 +172,11 @@ def evaluate(
 
     def accumulator(rule: Rule, sigma_min: float) -> MetricAccumulator:
         return MetricAccumulator(
-            horizons_s, rate_hz=rate_hz, rule=rule, sigma_min=sigma_min, keep_scenes=ci > 0
+            horizons_s,
+            rate_hz=rate_hz,
+            rule=rule,
+            sigma_min=sigma_min,
+            keep_scenes=ci > 0 or scene_sums,
         )
 
     accs = {
@@ -220,6 +228,8 @@ def evaluate(
             group: {k: [float(v) for v in out[group][k]] for k in INDICATORS}
             for group in ("ego", "all")
         }
+        if scene_sums:
+            result.scene_sums[name] = {g: acc.scene_sums(g) for g in ("ego", "all")}
         if ci:
             result.intervals[name] = {
                 group: {bound: out[group][bound] for bound in ("ci_low", "ci_high")}

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -437,6 +438,43 @@ def test_shipped_ablation_varies_one_key(name: str) -> None:
     assert reference["train"]["epochs"] <= 3, "shipped ablations are sized for a CPU"
 
 
+# Ablations over scenarios: on each road, the variants are the product of these keys' values.
+SHIPPED_SCENARIOS = {
+    "lanes_where": {"model.lanes": [False, True]},
+    "frame": {"model.lanes": [False, True], "scenes.frame": ["world", "ego_heading"]},
+}
+
+
+def _without_keys(config: Any, keys: Any) -> dict[str, Any]:
+    raw = to_dict(config)
+    del raw["name"], raw["train"]["seed"]
+    for key in keys:
+        section, field = key.split(".")
+        del raw[section][field]
+    return raw
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_SCENARIOS))
+def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
+    varied = SHIPPED_SCENARIOS[name]
+    ablation = load_ablation(REPO / "configs" / "ablations" / f"{name}.toml")
+    assert len(ablation.scenarios) >= 3
+    caches = set()
+    for part in ablation.scenarios:
+        assert len(part.seeds) >= 3, "a comparison needs at least three seeds"
+        runs = part.runs()
+        combos = {
+            tuple(getattr(getattr(c, k.split(".")[0]), k.split(".")[1]) for k in varied)
+            for *_, c in runs
+        }
+        assert combos == set(itertools.product(*varied.values()))
+        reference = _without_keys(runs[0].config, varied)
+        assert all(_without_keys(c, varied) == reference for *_, c in runs), part.name
+        caches.add(runs[0].config.data.cache)
+        assert runs[0].config.train.epochs * runs[0].config.train.max_batches_per_epoch <= 1200
+    assert len(caches) == len(ablation.scenarios), "every scenario has its own data"
+
+
 def test_every_shipped_file_is_tested() -> None:
     shipped = {p.stem for p in (REPO / "configs" / "ablations").glob("*.toml")}
-    assert shipped == set(SHIPPED)
+    assert shipped == set(SHIPPED) | set(SHIPPED_SCENARIOS)

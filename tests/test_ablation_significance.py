@@ -1,13 +1,15 @@
-"""The ablation report's comparison with the first variant: Welch's t-test over seeds,
-against scipy on hand-made records."""
+"""The ablation report's comparison with the first variant: Welch's t-test over seeds
+against scipy, and the paired scene-bootstrap interval that a difference must also survive,
+on hand-made records."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from scipy import stats
 
 from sammp_ext.ablation.record import RunRecord
-from sammp_ext.ablation.report import welch_table
+from sammp_ext.ablation.report import significance_table
 
 
 def _record(variant: str, seed: int, mnll: float, rmse: float) -> RunRecord:
@@ -35,7 +37,7 @@ def test_welch_over_seeds_as_scipy_and_marked_below_005() -> None:
     records += [_record("far", s, v, 1.0 + v) for s, v in enumerate(far)]
     records += [_record("near", s, v, 1.0 + v) for s, v in enumerate(near)]
     records.append(_record("lonely", 0, 9.0, 9.0))
-    table = welch_table(records, ["base", "far", "near", "lonely"], (5.0,))
+    table = significance_table(records, ["base", "far", "near", "lonely"], (5.0,))
     p_far = stats.ttest_ind(far, base, equal_var=False).pvalue
     p_near = stats.ttest_ind(near, base, equal_var=False).pvalue
     lines = {line.split(" | ")[0].strip("| "): line for line in table.splitlines()[2:]}
@@ -52,5 +54,34 @@ def test_the_level_is_the_threshold(level: float) -> None:
     records += [_record("b", s, v, v) for s, v in enumerate([1.5, 1.6, 1.4])]
     p = stats.ttest_ind([1.5, 1.6, 1.4], [1.0, 1.1, 0.9], equal_var=False).pvalue
     assert level < p < 0.05
-    assert "*" not in welch_table(records, ["a", "b"], (5.0,), level=level)
-    assert "*" in welch_table(records, ["a", "b"], (5.0,))
+    assert "*" not in significance_table(records, ["a", "b"], (5.0,), level=level)
+    assert "*" in significance_table(records, ["a", "b"], (5.0,))
+
+
+def _sums(rng: np.random.Generator, nll: np.ndarray, shift: float, noise: float) -> dict:
+    """Per-scene sums of one run on S scenes of one entry each: NLL ``nll + shift + noise``."""
+    run = nll + shift + rng.normal(0.0, noise, size=nll.shape)
+    return {"nll": run, "sq_err": run**2, "err": run, "miss": run * 0, "count": np.ones_like(run)}
+
+
+def test_a_difference_must_also_survive_the_scene_interval() -> None:
+    """Seeds agree (p < 0.05) in both comparisons; only the one whose shift is large against
+    the scenes' spread of the paired difference keeps its *."""
+    rng = np.random.default_rng(0)
+    nll = rng.normal(2.0, 1.0, size=(200, 1))  # shared per-scene difficulty
+    seed_means = {"a": [2.0, 2.01, 1.99], "clear": [2.5, 2.51, 2.49], "noisy": [2.03, 2.04, 2.02]}
+    records, sums = [], {}
+    for variant, means in seed_means.items():
+        for seed, mean in enumerate(means):
+            records.append(_record(variant, seed, mean, mean + 1.0))
+            noise = 0.05 if variant != "noisy" else 3.0  # noisy: scenes disagree widely
+            sums[variant, seed] = _sums(rng, nll, mean - 2.0, noise)
+    table = significance_table(records, ["a", "clear", "noisy"], (5.0,), sums)
+    lines = {line.split(" | ")[0].strip("| "): line for line in table.splitlines()[2:]}
+    mnll_clear, mnll_noisy = lines["clear"].split(" | ")[1], lines["noisy"].split(" | ")[1]
+    assert mnll_clear.endswith(")*") and "[+0.5" in mnll_clear
+    assert stats.ttest_ind(seed_means["noisy"], seed_means["a"], equal_var=False).pvalue < 0.05
+    assert not mnll_noisy.endswith("*") and ", [-" in mnll_noisy  # the interval holds 0
+    # without the scene sums the same seeds mark both
+    seeds_only = significance_table(records, ["a", "clear", "noisy"], (5.0,))
+    assert seeds_only.splitlines()[3].split(" | ")[1].endswith(")*")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from sammp_ext.metrics.bootstrap import bootstrap_ratio_interval
+from sammp_ext.metrics.bootstrap import bootstrap_difference_interval, bootstrap_ratio_interval
 
 
 def test_matches_scipy_percentile_bootstrap_of_the_ratio() -> None:
@@ -62,3 +62,34 @@ def test_deterministic_for_a_seed_and_bad_input_refused() -> None:
         bootstrap_ratio_interval(sums, counts, level=1.5)
     with pytest.raises(ValueError, match=r"\(S, H\)"):
         bootstrap_ratio_interval(sums[:, 0], counts[:, 0])
+
+
+def test_paired_difference_matches_scipy_and_pairing_narrows_it() -> None:
+    """Two models scored on the same scenes: scipy's paired percentile bootstrap of the
+    difference of the square-rooted ratios is the oracle; a shared per-scene difficulty
+    cancels in the paired difference, so its interval is far narrower than the two models'
+    own intervals."""
+    rng = np.random.default_rng(2)
+    counts = rng.integers(1, 6, size=(500, 1)).astype(float)
+    hard = rng.gamma(2.0, 2.0, size=(500, 1))  # a scene's difficulty, shared by both models
+    sums_a = counts * (hard + rng.normal(0.3, 0.2, size=(500, 1))) ** 2
+    sums_b = counts * hard**2
+    low, high = bootstrap_difference_interval(sums_a, sums_b, counts, resamples=4000, sqrt=True)
+    ref = stats.bootstrap(
+        (sums_a[:, 0], sums_b[:, 0], counts[:, 0]),
+        lambda a, b, c, axis=-1: (
+            np.sqrt(a.sum(axis=axis) / c.sum(axis=axis))
+            - np.sqrt(b.sum(axis=axis) / c.sum(axis=axis))
+        ),
+        paired=True,
+        vectorized=True,
+        n_resamples=4000,
+        method="percentile",
+        random_state=5,
+    ).confidence_interval
+    width = ref.high - ref.low
+    assert low[0] == pytest.approx(ref.low, abs=0.05 * width)
+    assert high[0] == pytest.approx(ref.high, abs=0.05 * width)
+    assert low[0] > 0  # model a is worse on every scene
+    own_low, own_high = bootstrap_ratio_interval(sums_b, counts, resamples=4000, sqrt=True)
+    assert high[0] - low[0] < 0.5 * (own_high[0] - own_low[0])

@@ -107,10 +107,9 @@ def test_manifest(tmp_path: Path, source: Path) -> None:
     assert manifest == result.manifest
     assert manifest["schema_version"] == SCHEMA_VERSION
     assert manifest["units"] == {"length": "m", "time": "s"}
-    assert manifest["protocol"] == {
-        "scenes": dataclasses.asdict(SCENES),
-        "lanes": dataclasses.asdict(LANES),
-    }
+    # scenes.frame is applied by the model, not stored in the cache: no rebuild for it
+    cache_time = {k: v for k, v in dataclasses.asdict(SCENES).items() if k != "frame"}
+    assert manifest["protocol"] == {"scenes": cache_time, "lanes": dataclasses.asdict(LANES)}
     (entry,) = manifest["sources"]
     assert entry["bytes"] == source.stat().st_size
     assert entry["sha256"] == hashlib.sha256(source.read_bytes()).hexdigest()
@@ -349,3 +348,13 @@ def test_prepare_from_config_needs_a_raw_input(tmp_path: Path) -> None:
     config = Config(data=DataConfig(source="ngsim", cache=str(tmp_path / "c")))
     with pytest.raises(ConfigError, match=r"data.raw: expected the raw input"):
         prepare_from_config(config, progress=False)
+
+
+def test_the_scene_frame_does_not_rebuild_the_cache(tmp_path: Path, source: Path) -> None:
+    out = tmp_path / "cache"
+    build(out, source)
+    turned = dataclasses.replace(SCENES, frame="ego_heading")
+    again, calls = build(out, source, turned)
+    assert calls == 0 and again.skipped
+    _, calls = build(out, source, dataclasses.replace(SCENES, history=SCENES.history - 1))
+    assert calls == 1  # a cache-time key does

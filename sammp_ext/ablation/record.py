@@ -1,20 +1,28 @@
 """``eval.json``: the evaluation of one finished run, the mark that it needs no more work.
 
 It stores the run's resolved config, so that a run whose ablation changed since (another
-epoch count, say) is not taken as finished.
+epoch count, say) is not taken as finished. Beside it, ``scenes.npz`` holds the run's
+per-scene sums (``MetricAccumulator.scene_sums``), for comparisons paired over scenes; it is
+written first, so a run with an ``eval.json`` has both.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sammp_ext.config import Config, atomic_write_text, to_dict
+import numpy as np
+
+from sammp_ext.config import Config, to_dict
+from sammp_ext.errors import CacheError
+from sammp_ext.io import atomic_write_bytes, atomic_write_text
 
 EVAL_FILE = "eval.json"
+SCENES_FILE = "scenes.npz"
 FORMAT = "sammp-ext-ablation-run"
 
 
@@ -78,6 +86,11 @@ class RunRecord:
         )
 
 
+def run_dir(out: Path, variant: str, seed: int) -> Path:
+    """The folder of one run of an ablation written to ``out``."""
+    return out / variant / f"seed-{seed}"
+
+
 def write_record(record: RunRecord, run_dir: Path) -> Path:
     path = run_dir / EVAL_FILE
     atomic_write_text(path, json.dumps(record.to_json(), indent=1) + "\n")
@@ -98,3 +111,23 @@ def read_record(run_dir: Path, config: Config, evaluate: dict[str, int]) -> RunR
     if raw.get("config") != to_dict(config) or raw.get("evaluate") != evaluate:
         return None
     return RunRecord.from_json(raw)
+
+
+def write_scene_sums(sums: dict[str, dict[str, np.ndarray]], run_dir: Path) -> Path:
+    """``sums[group][quantity]`` (each ``(S, H)``) as ``scenes.npz``, keys ``GROUP/QUANTITY``."""
+    buffer = io.BytesIO()
+    flat = {f"{g}/{q}": np.asarray(a) for g, row in sums.items() for q, a in row.items()}
+    np.savez(buffer, allow_pickle=False, **flat)  # type: ignore[arg-type]
+    path = run_dir / SCENES_FILE
+    atomic_write_bytes(path, buffer.getvalue())
+    return path
+
+
+def read_scene_sums(run_dir: Path, group: str) -> dict[str, np.ndarray]:
+    """One group's per-scene sums of a finished run (arrays only, never pickles)."""
+    path = run_dir / SCENES_FILE
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k.split("/", 1)[1]: data[k] for k in data.files if k.startswith(f"{group}/")}
+    except (OSError, ValueError) as exc:
+        raise CacheError(f"{path}: cannot read the run's per-scene sums: {exc}") from exc

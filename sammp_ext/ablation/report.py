@@ -9,18 +9,16 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
-import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from sammp_ext.ablation.record import RunRecord
+from sammp_ext.ablation.record import SCENES_FILE, RunRecord, read_scene_sums, run_dir
 from sammp_ext.ablation.spec import Ablation, value_text
-from sammp_ext.config import atomic_write_text
 from sammp_ext.evaluation import INDICATORS
+from sammp_ext.io import atomic_write_text
 from sammp_ext.metrics import PAPER_HORIZONS_S
 
 CSV_FILE, MD_FILE, PLOT_FILE = "results.csv", "results.md", "results.png"
@@ -124,42 +122,125 @@ def summary_table(rows: Sequence[Row], horizons: Sequence[float]) -> str:
     return "\n".join(lines)
 
 
-def welch_table(
+SceneSums = Mapping[tuple[str, int], Mapping[str, np.ndarray]]  # (variant, seed) -> sums
+_SCENE_QUANTITY = {"mnll": "nll", "rmse": "sq_err", "fde": "err", "mr": "miss"}
+
+
+class Comparison(NamedTuple):
+    """One variant against the reference at one horizon: the difference of the seed means,
+    Welch's p over seeds, the paired scene-bootstrap interval of the difference (NaN
+    without scene sums) and whether the difference survives both."""
+
+    difference: float
+    p: float
+    low: float
+    high: float
+    significant: bool
+
+
+def compare(
+    records: Sequence[RunRecord],
+    reference: str,
+    other: str,
+    indicator: str,
+    horizons: Sequence[float],
+    scene_sums: SceneSums | None = None,
+    level: float = 0.05,
+    resamples: int = 2000,
+) -> list[Comparison | None]:
+    """``other`` - ``reference`` in ``indicator`` (ego) at each horizon; None where either
+    side has fewer than 2 finite seeds. Welch's t-test (unequal variances, two-sided,
+    ``scipy.stats.ttest_ind(equal_var=False)``); with ``scene_sums`` (every run's per-scene
+    sums, all on the same scenes) also the ``1 - level`` paired percentile bootstrap interval
+    over scenes of the difference of the seed-averaged indicator
+    (``bootstrap_difference_interval``). Significant: p < ``level`` and, with scene sums, an
+    interval that excludes 0."""
+    from scipy import stats
+
+    from sammp_ext.metrics.bootstrap import bootstrap_difference_interval
+
+    def values(variant: str, i: int) -> np.ndarray:
+        v = np.array([r.metrics[GROUP][indicator][i] for r in records if r.variant == variant])
+        return v[np.isfinite(v)]
+
+    def pooled(sums: SceneSums, variant: str, quantity: str) -> np.ndarray | None:
+        """The seed mean of the variant's per-scene sums ``(S, H)``; None without them."""
+        runs = [sums.get((r.variant, r.seed)) for r in records if r.variant == variant]
+        if not runs or any(a is None for a in runs):
+            return None
+        return np.mean([a[quantity] for a in runs if a is not None], axis=0)
+
+    interval = None
+    if scene_sums is not None:
+        quantity = _SCENE_QUANTITY[indicator]
+        a, b = pooled(scene_sums, other, quantity), pooled(scene_sums, reference, quantity)
+        counts = pooled(scene_sums, reference, "count")
+        if a is not None and b is not None and counts is not None and a.shape == b.shape:
+            interval = bootstrap_difference_interval(
+                a, b, counts, level=1 - level, resamples=resamples, sqrt=indicator == "rmse"
+            )
+    out: list[Comparison | None] = []
+    for i in range(len(horizons)):
+        a, b = values(other, i), values(reference, i)
+        if len(a) < 2 or len(b) < 2:
+            out.append(None)
+            continue
+        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+        low, high = (math.nan, math.nan) if interval is None else (interval[0][i], interval[1][i])
+        excludes_zero = interval is None or low > 0 or high < 0
+        out.append(
+            Comparison(float(a.mean() - b.mean()), p, low, high, p < level and excludes_zero)
+        )
+    return out
+
+
+def significant_cells(
+    records: Sequence[RunRecord],
+    reference: str,
+    other: str,
+    indicator: str,
+    horizons: Sequence[float],
+    scene_sums: SceneSums | None = None,
+) -> tuple[list[float], list[float]]:
+    """The horizons where ``other`` is significantly better (lower) and worse than
+    ``reference`` in ``indicator`` (``compare``)."""
+    cells = compare(records, reference, other, indicator, horizons, scene_sums)
+    better = [
+        h for h, c in zip(horizons, cells, strict=True) if c and c.significant and c.difference < 0
+    ]
+    worse = [
+        h for h, c in zip(horizons, cells, strict=True) if c and c.significant and c.difference > 0
+    ]
+    return better, worse
+
+
+def significance_table(
     records: Sequence[RunRecord],
     variants: Sequence[str],
     horizons: Sequence[float],
+    scene_sums: SceneSums | None = None,
     level: float = 0.05,
 ) -> str:
-    """Every variant against the first, per indicator of ``PLOTTED`` and horizon: the
-    difference of the seed means and Welch's t-test over seeds (unequal variances, two-sided,
-    ``scipy.stats.ttest_ind(equal_var=False)``); ``*`` where p < ``level``. Needs >= 2 seeds
-    on both sides ("-" otherwise). Seeds only: the scenes' own spread is not in it."""
-    from scipy import stats
-
+    """Every variant against the first, per indicator of ``PLOTTED`` and horizon
+    (``compare``): ``difference (p P, [low, high])``, ``*`` where significant, "-" with
+    fewer than 2 seeds on a side."""
     reference, others = variants[0], variants[1:]
     heads = [f"{_LABELS[k]} {h:g} s" for k in PLOTTED for h in horizons]
     lines = [
         f"| variant - {reference} | " + " | ".join(heads) + " |",
         "|---|" + "---:|" * len(heads),
     ]
-
-    def values(variant: str, indicator: str, i: int) -> np.ndarray:
-        return np.array(
-            [r.metrics[GROUP][indicator][i] for r in records if r.variant == variant], float
-        )
-
     for other in others:
         cells = []
         for indicator in PLOTTED:
-            for i in range(len(horizons)):
-                a, b = values(other, indicator, i), values(reference, indicator, i)
-                a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-                if len(a) < 2 or len(b) < 2:
+            for c in compare(records, reference, other, indicator, horizons, scene_sums, level):
+                if c is None:
                     cells.append("-")
                     continue
-                p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
-                mark = "*" if p < level else ""
-                cells.append(f"{a.mean() - b.mean():+.2f} (p {p:.2f}){mark}")
+                text = f"{c.difference:+.2f} (p {c.p:.2f}"
+                if math.isfinite(c.low):
+                    text += f", [{c.low:+.2f}, {c.high:+.2f}]"
+                cells.append(text + ")" + ("*" if c.significant else ""))
         lines.append(f"| {other} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -170,6 +251,7 @@ def markdown_text(
     horizons: Sequence[float],
     failures: Sequence[str],
     records: Sequence[RunRecord] = (),
+    scene_sums: SceneSums | None = None,
 ) -> str:
     common = ", ".join(f"`{k} = {value_text(v)}`" for k, v in ablation.common) or "none"
     lines = [f"# Ablation `{ablation.name}`", ""]
@@ -202,52 +284,50 @@ def markdown_text(
             lines.append(f"| {row['variant']} | " + " | ".join(cells) + " |")
         lines.append("")
     if records:
-        lines += _significance_section(ablation, records, horizons)
+        lines += _significance_section(ablation, records, horizons, scene_sums)
     if failures:
         lines += ["## Failed runs", "", *(f"- {f}" for f in failures), ""]
     return "\n".join(lines)
 
 
 def _significance_section(
-    ablation: Ablation, records: Sequence[RunRecord], horizons: Sequence[float]
+    ablation: Ablation,
+    records: Sequence[RunRecord],
+    horizons: Sequence[float],
+    scene_sums: SceneSums | None,
 ) -> list[str]:
     names = [v.name for v in ablation.variants]
     if len(names) < 2:
         return []
+    scenes = (
+        "[low, high]: the 95 % paired bootstrap interval over the test scenes of the same "
+        "difference (the indicator averaged over seeds scene by scene, 2 000 resamples). "
+        "* where it survives both: p < 0.05 and an interval that excludes 0."
+        if scene_sums
+        else "* where p < 0.05 (no per-scene sums were found: seeds only)."
+    )
     return [
         f"## Against `{names[0]}`",
         "",
-        f"Difference of the seed means (variant - {names[0]}) and Welch's t-test over the seeds "
-        "(two-sided); * where p < 0.05. The seeds' spread only: a difference within the test "
-        "scenes' own spread (`sammp-ext evaluate --ci`) is not a result either.",
+        f"Difference of the seed means (variant - {names[0]}); p: Welch's t-test over the "
+        f"seeds (two-sided, unequal variances); {scenes} The number of comparisons is not "
+        "corrected for: among 10 cells, one * in twenty variants is chance.",
         "",
-        welch_table(records, names, horizons),
+        significance_table(records, names, horizons, scene_sums),
         "",
     ]
-
-
-def _atomic_png(fig: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=120)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def plot(ablation: Ablation, records: Sequence[RunRecord], rows: Sequence[Row], path: Path) -> None:
     """The plotted indicators at the last horizon per variant: mean with a standard
     deviation error bar, and each seed as a dot."""
-    from matplotlib.figure import Figure  # no pyplot: no global state, no display needed
+    from sammp_ext.plots._figure import new_figure, save_png
 
     horizons = horizons_of(records)
     last, i = horizons[-1], len(horizons) - 1
     names = [row["variant"] for row in rows]
     x = np.arange(len(names))
-    fig = Figure(figsize=(max(4.0, 1.1 * len(names) + 2.0) * len(PLOTTED) / 1.5, 4.0))
+    fig = new_figure((max(4.0, 1.1 * len(names) + 2.0) * len(PLOTTED) / 1.5, 4.0))
     for j, indicator in enumerate(PLOTTED):
         ax = fig.add_subplot(1, len(PLOTTED), j + 1)
         mean = np.array([row[metric_column(indicator, last, "mean")] for row in rows], float)
@@ -263,7 +343,19 @@ def plot(ablation: Ablation, records: Sequence[RunRecord], rows: Sequence[Row], 
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(f"{ablation.name}: mean ± std over seeds (dots: seeds)")
     fig.tight_layout()
-    _atomic_png(fig, path)
+    save_png(fig, path, dpi=120)
+
+
+def scene_sums_of(records: Sequence[RunRecord], out: Path) -> dict[tuple[str, int], Any] | None:
+    """The ego group's per-scene sums of every run under ``out``; None if one is missing (runs
+    scored before they were kept)."""
+    sums = {}
+    for r in records:
+        folder = run_dir(out, r.variant, r.seed)
+        if not (folder / SCENES_FILE).is_file():
+            return None
+        sums[r.variant, r.seed] = read_scene_sums(folder, GROUP)
+    return sums
 
 
 def write_reports(
@@ -275,6 +367,8 @@ def write_reports(
     horizons = horizons_of(records)
     paths = (out / CSV_FILE, out / MD_FILE, out / PLOT_FILE)
     atomic_write_text(paths[0], csv_text(rows))
-    atomic_write_text(paths[1], markdown_text(ablation, rows, horizons, failures, records))
+    sums = scene_sums_of(records, out)
+    text = markdown_text(ablation, rows, horizons, failures, records, sums)
+    atomic_write_text(paths[1], text)
     plot(ablation, records, rows, paths[2])
     return rows, paths

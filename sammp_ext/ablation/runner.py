@@ -20,8 +20,14 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from sammp_ext.ablation.record import RunRecord, read_record, write_record
-from sammp_ext.ablation.report import horizons_of, summary_table, write_reports
+from sammp_ext.ablation.record import (
+    RunRecord,
+    read_record,
+    run_dir,
+    write_record,
+    write_scene_sums,
+)
+from sammp_ext.ablation.report import csv_text, horizons_of, summary_table, write_reports
 from sammp_ext.ablation.spec import Ablation, EvaluateOptions
 from sammp_ext.config import Config, atomic_write_text, to_dict
 from sammp_ext.data.cache import read_manifest
@@ -67,8 +73,12 @@ class AblationResult:
     csv_path: Path
     md_path: Path
     plot_path: Path
+    scenarios: tuple[AblationResult, ...] = ()  # of a scenario ablation, one per scenario
 
     def summary(self) -> str:
+        if self.scenarios:
+            parts = [r.summary() for r in self.scenarios]
+            return "\n\n".join([*parts, f"overview: {self.md_path}, {self.plot_path}"])
         head = (
             f"ablation {self.ablation.name}: {len(self.records) + len(self.failures)} runs "
             f"({self.trained} run now, {self.skipped} already done, {len(self.failures)} "
@@ -78,10 +88,6 @@ class AblationResult:
         lines += [f"failed: {f}" for f in self.failures]
         lines.append(f"results: {self.csv_path}, {self.md_path}, {self.plot_path}")
         return "\n".join(lines)
-
-
-def run_dir(out: Path, variant: str, seed: int) -> Path:
-    return out / variant / f"seed-{seed}"
 
 
 def _execute(task: _Task) -> RunRecord | RunFailure:
@@ -96,11 +102,14 @@ def _execute(task: _Task) -> RunRecord | RunFailure:
             batch_size=task.evaluate.batch_size,
             max_batches=task.evaluate.max_batches,
             device=task.config.train.device,
+            scene_sums=True,
             progress=False,
         )
     except SammpError as exc:
         return RunFailure(task.variant, task.seed, str(exc))
     (row,) = scored.rows.values()
+    (sums,) = scored.scene_sums.values()
+    write_scene_sums(sums, task.run_dir)
     record = RunRecord(
         variant=task.variant,
         seed=task.seed,
@@ -174,6 +183,8 @@ def run_ablation(
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ConfigError(f"jobs: expected an integer >= 1, got {jobs!r}")
     out = Path(out) if out is not None else ablation.default_out
+    if ablation.scenarios:
+        return _run_scenarios(ablation, out, jobs, progress)
     runs = ablation.runs()
     _check_cache(ablation, runs[0].config.data.cache)  # one cache for all (load_ablation)
     options = asdict(ablation.evaluate)
@@ -222,4 +233,41 @@ def run_ablation(
         csv_path=csv_path,
         md_path=md_path,
         plot_path=plot_path,
+    )
+
+
+def _run_scenarios(ablation: Ablation, out: Path, jobs: int, progress: bool) -> AblationResult:
+    """Each scenario's data (simulated and prepared from its config when ``data.raw`` names
+    the raw data, ``build_cache``; else its cache must exist), then its ablation into
+    ``out/SCENARIO``, then the overview in ``out``."""
+    from sammp_ext.ablation.overview import write_overview
+    from sammp_ext.data.prepare import build_cache
+
+    results = []
+    for part in ablation.scenarios:
+        config = part.runs()[0].config
+        if config.data.raw:
+            build_cache(config, progress=progress)
+        folder = out / part.name.rsplit("/", 1)[-1]
+        results.append(run_ablation(part, out=folder, jobs=jobs, progress=progress))
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "ablation.toml", ablation.path.read_text())
+    md, png = write_overview(ablation, [(r.ablation, r.out, r.records) for r in results], out)
+    rows = [
+        {"scenario": r.ablation.name.rsplit("/", 1)[-1], **row} for r in results for row in r.table
+    ]
+    if rows:
+        atomic_write_text(out / "results.csv", csv_text(rows))
+    return AblationResult(
+        ablation=ablation,
+        out=out,
+        records=tuple(rec for r in results for rec in r.records),
+        failures=tuple(f for r in results for f in r.failures),
+        trained=sum(r.trained for r in results),
+        skipped=sum(r.skipped for r in results),
+        table=tuple(rows),
+        csv_path=out / "results.csv",
+        md_path=md,
+        plot_path=png,
+        scenarios=tuple(results),
     )

@@ -7,6 +7,7 @@ docs/ablations.md for the format.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 import re
@@ -17,11 +18,13 @@ from typing import Any, NamedTuple
 
 from sammp_ext.config import SECTIONS, Config, load_config, parse_override, read_toml
 from sammp_ext.errors import ConfigError
-from sammp_ext.models import build_model
+from sammp_ext.models import model_for
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = Path("runs") / "ablations"
-TOP_KEYS = ("base", "name", "description", "seeds", "set", "grid", "variants", "evaluate")
+TOP_KEYS = (
+    "base", "name", "description", "seeds", "set", "grid", "variants", "evaluate", "scenarios",
+)  # fmt: skip
 EVALUATE_KEYS = ("batch_size", "max_batches")
 # Keys the ablation sets itself: no [set], variant or --set may.
 RESERVED = {
@@ -71,6 +74,9 @@ class Ablation:
     variants: tuple[Variant, ...]
     evaluate: EvaluateOptions = EvaluateOptions()
     description: str = ""
+    # With [[scenarios]]: one ablation per scenario (its own base config and data), each run
+    # into OUT/SCENARIO; this one then only groups them.
+    scenarios: tuple[Ablation, ...] = ()
 
     @property
     def default_out(self) -> Path:
@@ -217,7 +223,7 @@ def _check_models(ablation: Ablation, runs: list[Run]) -> None:
             continue
         seen.add(key)
         try:
-            build_model(run.config.model, n_pred=run.config.scenes.future)
+            model_for(run.config)
         except ConfigError as exc:
             raise ConfigError(f"{ablation.path}: variant {run.variant!r}: {exc}") from exc
 
@@ -229,6 +235,55 @@ def _check_one_cache(ablation: Ablation, runs: list[Run]) -> None:
             f"{ablation.path}: data.cache differs between variants ({', '.join(sorted(caches))}); "
             "every variant must be scored on the same cache: set data.cache in [set]"
         )
+
+
+def _scenarios(entries: Any, path: Path, parent: Ablation, base: Any) -> tuple[Ablation, ...]:
+    """``[[scenarios]]``: each a ``name``, an optional ``base`` config (else the file's),
+    ``seeds`` (else the file's) and ``description``, and overrides (the file's ``[set]`` and
+    ``--set`` apply after them)."""
+    if not isinstance(entries, list) or not entries:
+        raise ConfigError(f"{path}: scenarios: expected a non-empty array of tables [[scenarios]]")
+    out = []
+    for i, entry in enumerate(entries):
+        where = f"{path}: scenarios[{i}]"
+        if not isinstance(entry, Mapping):
+            raise ConfigError(f"{where}: expected a table with name, base and section.key = value")
+        entry = dict(entry)
+        name = entry.pop("name", None)
+        if not isinstance(name, str) or not _FOLDER_SAFE.fullmatch(name):
+            raise ConfigError(f"{where}.name: expected a folder name, got {name!r}")
+        scenario_base = entry.pop("base", base)
+        if scenario_base is None:
+            raise ConfigError(f"{where}.base: missing, and the file has no top-level base")
+        description = entry.pop("description", "")
+        if not isinstance(description, str):
+            raise ConfigError(f"{where}.description: expected a string, got {description!r}")
+        seeds = _seeds(entry.pop("seeds"), path) if "seeds" in entry else parent.seeds
+        out.append(
+            dataclasses.replace(
+                parent,
+                name=f"{parent.name}/{name}",
+                base=_resolve_base(scenario_base, path),
+                seeds=seeds,
+                common=tuple(dict((*_flatten(entry, where), *parent.common)).items()),
+                description=description,
+            )
+        )
+    names = [a.name.rsplit("/", 1)[-1] for a in out]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(f"{path}: scenarios: name {repeated[0]!r} used twice")
+    return tuple(out)
+
+
+def _check(ablation: Ablation) -> None:
+    try:
+        load_config(ablation.base, ablation.common)
+    except ConfigError as exc:
+        raise ConfigError(f"{ablation.path}: {ablation.name}: [set] (or --set): {exc}") from exc
+    runs = ablation.runs()
+    _check_one_cache(ablation, runs)
+    _check_models(ablation, runs)
 
 
 def load_ablation(path: str | Path, overrides: Iterable[str | tuple[str, Any]] = ()) -> Ablation:
@@ -245,7 +300,7 @@ def load_ablation(path: str | Path, overrides: Iterable[str | tuple[str, Any]] =
         raise ConfigError(
             f"{path}: unknown key {unknown[0]!r}; expected one of {', '.join(TOP_KEYS)}"
         )
-    if "base" not in raw:
+    if "base" not in raw and "scenarios" not in raw:
         raise ConfigError(f"{path}: base: missing (the config file the variants start from)")
     if ("grid" in raw) == ("variants" in raw):
         raise ConfigError(f"{path}: expected exactly one of [grid] or [[variants]]")
@@ -271,7 +326,7 @@ def load_ablation(path: str | Path, overrides: Iterable[str | tuple[str, Any]] =
     ablation = Ablation(
         path=path,
         name=name,
-        base=_resolve_base(raw["base"], path),
+        base=_resolve_base(raw["base"], path) if "base" in raw else path,
         seeds=_seeds(raw.get("seeds", [0]), path),
         # later keys win: the caller's overrides over the file's [set]
         common=tuple(dict((*_flatten(common_table, f"{path}: set"), *extra)).items()),
@@ -279,11 +334,10 @@ def load_ablation(path: str | Path, overrides: Iterable[str | tuple[str, Any]] =
         evaluate=_evaluate_options(raw.get("evaluate", {}), path),
         description=description,
     )
-    try:
-        load_config(ablation.base, ablation.common)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: [set] (or --set): {exc}") from exc
-    runs = ablation.runs()
-    _check_one_cache(ablation, runs)
-    _check_models(ablation, runs)
+    if "scenarios" in raw:
+        parts = _scenarios(raw["scenarios"], path, ablation, raw.get("base"))
+        for part in parts:
+            _check(part)
+        return dataclasses.replace(ablation, scenarios=parts)
+    _check(ablation)
     return ablation

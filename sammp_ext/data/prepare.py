@@ -26,7 +26,13 @@ from tqdm import tqdm
 import sammp_ext
 from lanes.estimate import estimate_centerlines
 from lanes.window import LaneWindows
-from sammp_ext.config import Config, LanesConfig, ScenesConfig, write_config
+from sammp_ext.config import (
+    MODEL_TIME_SCENE_KEYS,
+    Config,
+    LanesConfig,
+    ScenesConfig,
+    write_config,
+)
 from sammp_ext.data.cache import (
     MANIFEST,
     SCHEMA_VERSION,
@@ -221,7 +227,9 @@ def prepare(
         "source_options": dict(source_options or {}),
         "sources": [{k: d[k] for k in ("name", "bytes", "sha256")} for d in described],
         "recording_contents": contents,
-        "scenes": dataclasses.asdict(scenes),
+        "scenes": {
+            k: v for k, v in dataclasses.asdict(scenes).items() if k not in MODEL_TIME_SCENE_KEYS
+        },
         "lanes": dataclasses.asdict(lanes),
     }
     wanted = fingerprint(inputs)
@@ -389,3 +397,16 @@ def prepare_from_config(
     resolved = config.replace(**{"data.raw": str(raw), "data.cache": str(out)})
     write_config(resolved, out)
     return result
+
+
+def build_cache(config: Config, *, progress: bool = True) -> PrepareResult:
+    """The cache of ``config`` from nothing: for SUMO data, the simulation first (unless
+    ``data.raw`` already holds the same one), then ``prepare_from_config`` (a no-op when the
+    cache is up to date)."""
+    if config.data.source == "sumo":
+        from sammp_ext.simulation import simulate, simulation_is_current
+
+        raw = Path(config.data.raw)
+        if not simulation_is_current(config.simulation, raw):
+            simulate(config.simulation, raw, progress=progress)
+    return prepare_from_config(config, progress=progress)

@@ -144,17 +144,14 @@ def run_transfer(
 ) -> TransferResult:
     """Simulate and prepare (if needed), train every run, evaluate on the real test split,
     write ``evaluation.json``, ``results.json``, ``results.md`` and ``results.png``."""
-    from sammp_ext.data.prepare import prepare_from_config
+    from sammp_ext.data.prepare import build_cache
     from sammp_ext.evaluation import evaluate
-    from sammp_ext.simulation import simulate, simulation_is_current
     from sammp_ext.training.checkpoint import LAST
     from sammp_ext.training.parallel import train_runs
 
     sim, real = load_config(experiment.sim), load_config(experiment.real)
-    if not simulation_is_current(sim.simulation, Path(sim.data.raw)):
-        simulate(sim.simulation, Path(sim.data.raw), progress=progress)
-    prepare_from_config(sim, progress=progress)
-    prepare_from_config(real, progress=progress)
+    build_cache(sim, progress=progress)
+    build_cache(real, progress=progress)
     stages = [("sim", "real"), ("sim2real",)]  # fine-tuning needs the sim runs
     runs: list[Path] = []
     for regimes in stages:

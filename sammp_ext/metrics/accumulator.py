@@ -167,10 +167,17 @@ class MetricAccumulator:
                 out[group].update(self._intervals(group, ci, resamples, seed))
         return out
 
+    def scene_sums(self, group: str) -> dict[str, np.ndarray]:
+        """Per scene and horizon, ``(S, H)`` float64: the sums ``sq_err``, ``err``, ``miss``,
+        ``nll`` over the group's entries and their ``count`` (needs ``keep_scenes``)."""
+        if not self.keep_scenes:
+            raise ValueError("MetricAccumulator.scene_sums: build it with keep_scenes=True")
+        return {k: np.concatenate(v).astype(np.float64) for k, v in self._scenes[group].items()}
+
     def _intervals(
         self, group: str, level: float, resamples: int, seed: int
     ) -> dict[str, dict[str, list[float]]]:
-        kept = {k: np.concatenate(v) for k, v in self._scenes[group].items()}
+        kept = self.scene_sums(group)
         low: dict[str, list[float]] = {}
         high: dict[str, list[float]] = {}
         for indicator, name in (

@@ -36,32 +36,69 @@ def bootstrap_ratio_interval(
     Returns:
         ``(low, high)``, each ``(H,)``; NaN where no resample has an entry.
     """
-    sums = np.asarray(sums, dtype=np.float64)
+    values = _resampled_ratios([sums], counts, resamples, seed, level)[0]
+    if sqrt:
+        values = np.sqrt(values)
+    return _percentiles(values, level)
+
+
+def bootstrap_difference_interval(
+    sums_a: np.ndarray,
+    sums_b: np.ndarray,
+    counts: np.ndarray,
+    *,
+    level: float = 0.95,
+    resamples: int = 1000,
+    seed: int = 0,
+    sqrt: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The paired percentile interval of ``f(sums_a) - f(sums_b)``, ``f(s) = sum(s) /
+    sum(counts)`` (its square root with ``sqrt``), over scenes: both models scored on the
+    same ``(S, H)`` scenes, each resample draws the same scenes for both.
+
+    Returns ``(low, high)``, each ``(H,)``: an interval that excludes 0 says the difference
+    is larger than the test scenes' own spread.
+    """
+    a, b = _resampled_ratios([sums_a, sums_b], counts, resamples, seed, level)
+    if sqrt:
+        a, b = np.sqrt(a), np.sqrt(b)
+    return _percentiles(a - b, level)
+
+
+def _resampled_ratios(
+    sums: list[np.ndarray],
+    counts: np.ndarray,
+    resamples: int,
+    seed: int,
+    level: float = 0.95,
+) -> list[np.ndarray]:
+    """For each of ``sums`` (each ``(S, H)``), ``(resamples, H)`` ratios of the resampled sums
+    to the resampled counts; every array sees the same resampled scenes."""
     counts = np.asarray(counts, dtype=np.float64)
-    if sums.ndim != 2 or sums.shape != counts.shape:
-        raise ValueError(
-            f"sums and counts: expected two (S, H) arrays, got {sums.shape}, {counts.shape}"
-        )
+    arrays = [np.asarray(s, dtype=np.float64) for s in sums]
+    if counts.ndim != 2 or any(s.shape != counts.shape for s in arrays):
+        shapes = ", ".join(str(s.shape) for s in (*arrays, counts))
+        raise ValueError(f"sums and counts: expected (S, H) arrays of one shape, got {shapes}")
     if not 0 < level < 1:
         raise ValueError(f"level: expected a coverage in (0, 1), got {level}")
     if resamples < 1:
         raise ValueError(f"resamples: expected >= 1, got {resamples}")
-    S, H = sums.shape
+    S, H = counts.shape
     if S == 0:
-        nan = np.full(H, np.nan)
-        return nan, nan.copy()
+        return [np.full((1, H), np.nan) for _ in arrays]
     rng = np.random.default_rng(seed)
-    stacked = np.concatenate([sums, counts], axis=1)  # (S, 2H): one product for both
-    values = np.empty((resamples, H))
+    stacked = np.concatenate([*arrays, counts], axis=1)  # (S, (n + 1) H): one product for all
+    totals = np.empty((resamples, stacked.shape[1]))
     for start in range(0, resamples, CHUNK):
         n = min(CHUNK, resamples - start)
         draws = rng.integers(0, S, size=(n, S))
         weights = np.stack([np.bincount(row, minlength=S) for row in draws]).astype(np.float64)
-        totals = weights @ stacked
-        with np.errstate(invalid="ignore", divide="ignore"):
-            values[start : start + n] = totals[:, :H] / totals[:, H:]
-    if sqrt:
-        values = np.sqrt(values)
+        totals[start : start + n] = weights @ stacked
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return [totals[:, i * H : (i + 1) * H] / totals[:, -H:] for i in range(len(arrays))]
+
+
+def _percentiles(values: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
     tail = (1.0 - level) / 2.0 * 100.0
     with np.errstate(invalid="ignore"):
         low, high = np.nanpercentile(values, [tail, 100.0 - tail], axis=0)

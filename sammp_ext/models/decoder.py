@@ -2,21 +2,34 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from torch import nn
 
 from sammp_ext.models.mixture import N_PARAMS, RHO_LIMIT
+
+MeanMode = Literal["cumsum", "direct"]
 
 
 class MixtureDecoder(nn.Module):
     """Two linear + ReLU layers, a linear layer to ``6 M`` outputs, the paper's activations.
 
     It works in normalised units (metres / ``scale_m``) and returns metres. The means are
-    accumulated per-step displacements: component ``m`` moves by ``scale_m * (o1, o2)`` at
-    each step, ``mu_t = origin + scale_m * sum_{s <= t} o12_s``, so a constant output is
-    constant velocity and each component's means form a trajectory (docs/model.md has the
-    measurements behind this choice). The rest is per step: ``sigma = max(scale_m *
-    exp(o34 / 2), sigma_min)``, ``rho = RHO_LIMIT * tanh(o5)``, ``weight = softmax_m(o6)``.
+    offsets from a prior path ``prior_t = origin + t * velocity`` (``velocity`` None: the
+    origin), in one of two forms:
+
+    - ``means = "cumsum"``: accumulated per-step displacements, ``mu_t = prior_t + scale_m *
+      sum_{s <= t} o12_s``: component ``m``'s means form a trajectory (each step moves on from
+      the previous one), so a component keeps its identity over time. SAMMP gives no
+      velocity: a constant output already is a constant velocity.
+    - ``means = "direct"``: each step's means decoded from that step's features alone, ``mu_t
+      = prior_t + scale_m * o12_t`` (the paper's form): component indices carry no identity
+      over time. SAMMP gives the constant-velocity path as the prior; offsets from the last
+      position alone train far worse (docs/model.md).
+
+    The rest is per step: ``sigma = max(scale_m * exp(o34 / 2), sigma_min)``, ``rho =
+    RHO_LIMIT * tanh(o5)``, ``weight = softmax_m(o6)``.
     """
 
     def __init__(
@@ -27,12 +40,16 @@ class MixtureDecoder(nn.Module):
         *,
         sigma_min: float,
         scale_m: float,
+        means: MeanMode = "cumsum",
         dropout: float = 0.0,
     ) -> None:
         super().__init__()
+        if means not in ("cumsum", "direct"):
+            raise ValueError(f"means: expected 'cumsum' or 'direct', got {means!r}")
         self.n_mix = n_mix
         self.sigma_min = sigma_min
         self.scale_m = scale_m
+        self.means = means
         self.hidden = nn.Sequential(
             nn.Linear(dim, hidden),
             nn.ReLU(),
@@ -43,11 +60,18 @@ class MixtureDecoder(nn.Module):
         )
         self.out = nn.Linear(hidden, N_PARAMS * n_mix)
 
-    def forward(self, x: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
-        """``(T, ..., D)`` time-major features, ``origin`` broadcastable to ``(..., 2)`` [m]
-        -> ``(T, ..., M, 6)`` [m]."""
+    def forward(
+        self, x: torch.Tensor, origin: torch.Tensor, velocity: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``(T, ..., D)`` time-major features; ``origin`` and ``velocity`` (per step, None = 0)
+        broadcastable to ``(..., 2)`` [m] -> ``(T, ..., M, 6)`` [m]."""
         o = self.out(self.hidden(x)).unflatten(-1, (self.n_mix, N_PARAMS))
-        mean = origin.unsqueeze(-2) + torch.cumsum(o[..., 0:2], dim=0) * self.scale_m
+        offset = o[..., 0:2] if self.means == "direct" else torch.cumsum(o[..., 0:2], dim=0)
+        prior = origin.unsqueeze(-2)
+        if velocity is not None:
+            steps = torch.arange(1, x.shape[0] + 1, dtype=x.dtype, device=x.device)
+            prior = prior + steps.view(-1, *[1] * (offset.ndim - 1)) * velocity.unsqueeze(-2)
+        mean = prior + offset * self.scale_m
         sigma = (torch.exp(0.5 * o[..., 2:4]) * self.scale_m).clamp_min(self.sigma_min)
         rho = torch.tanh(o[..., 4:5]) * RHO_LIMIT
         weight = torch.softmax(o[..., 5:6], dim=-2)

@@ -11,12 +11,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sammp_ext.config import ModelConfig
+from sammp_ext.config import Config, Frame, ModelConfig
 from sammp_ext.errors import ConfigError, DataError
 from sammp_ext.models.attention import MultiHeadSelfAttention
 from sammp_ext.models.decoder import MixtureDecoder
 from sammp_ext.models.encoder import TrajectoryEncoder
 from sammp_ext.models.features import STEP_SCALE_M, point_features
+from sammp_ext.models.frame import ego_heading_rotation, rotate_mixture, rotate_points
 from sammp_ext.models.lane_encoder import LaneEncoder
 from sammp_ext.models.lstm import RepeatedInputLSTM
 from sammp_ext.models.mixture import N_PARAMS
@@ -29,6 +30,25 @@ def last_position(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     last = h - 1 - valid.flip(-1).to(torch.uint8).argmax(-1)  # argmax: first True from the end
     pos = points.gather(-2, last[..., None, None].expand(*last.shape, 1, 2)).squeeze(-2)
     return torch.where(valid.any(-1, keepdim=True), pos, 0.0)
+
+
+def last_velocity(points: torch.Tensor, valid: torch.Tensor, span: int = 2) -> torch.Tensor:
+    """``(..., H, 2)`` points, ``(..., H)`` validity -> ``(..., 2)`` displacement per step over
+    the last ``span`` steps before the last valid point (fewer where those are missing; 0 with
+    no valid pair). Two steps rather than one halve the position noise's share of it."""
+    h = valid.shape[-1]
+    last = h - 1 - valid.flip(-1).to(torch.uint8).argmax(-1)
+    end = points.gather(-2, last[..., None, None].expand(*last.shape, 1, 2)).squeeze(-2)
+    velocity = torch.zeros_like(end)
+    found = torch.zeros_like(last, dtype=torch.bool)
+    for k in range(min(span, h - 1), 0, -1):  # the longest span whose start is valid wins
+        start = (last - k).clamp_min(0)
+        ok = ~found & (last - k >= 0) & valid.gather(-1, start[..., None]).squeeze(-1)
+        ok &= valid.any(-1)
+        begin = points.gather(-2, start[..., None, None].expand(*start.shape, 1, 2)).squeeze(-2)
+        velocity = torch.where(ok[..., None], (end - begin) / k, velocity)
+        found |= ok
+    return velocity
 
 
 def _check_inputs(
@@ -81,14 +101,22 @@ class SAMMP(nn.Module):
     """
 
     def __init__(
-        self, config: ModelConfig, *, n_pred: int = 25, step_scale_m: float = STEP_SCALE_M
+        self,
+        config: ModelConfig,
+        *,
+        n_pred: int = 25,
+        frame: Frame = "world",
+        step_scale_m: float = STEP_SCALE_M,
     ) -> None:
         super().__init__()
         _check_config(config)
+        if frame not in ("world", "ego_heading"):
+            raise ConfigError(f"scenes.frame: expected 'world' or 'ego_heading', got {frame!r}")
         if not step_scale_m > 0:
             raise ConfigError(f"step_scale_m: expected a number > 0 [m], got {step_scale_m!r}")
         d = config.feature_size
         self.n_pred = n_pred
+        self.frame = frame
         self.feature_size = d
         self.scale_m = config.input_scale_m
         self.step_scale_m = step_scale_m
@@ -115,6 +143,7 @@ class SAMMP(nn.Module):
             config.n_mix,
             sigma_min=config.sigma_min,
             scale_m=config.input_scale_m,
+            means=config.means,
             dropout=config.dropout,
         )
 
@@ -154,6 +183,8 @@ class SAMMP(nn.Module):
         with lane_mask ``(B, L, P)`` (the base model ignores them). Returns ``(B, V, T, M, 6)``
         in the canonical mixture format (``sammp_ext.models.mixture``), in the same frame;
         padding vehicles get a fixed placeholder mixture (finite, valid; mask it out).
+        With ``frame = "ego_heading"`` the model turns each scene so that its ego (vehicle 0)
+        heads along +y (``sammp_ext.models.frame``) and turns the mixture back.
         """
         n = self.n_pred if n_pred is None else n_pred
         _check_inputs(hist, hist_mask, agent_mask, lanes, lane_mask, n)
@@ -162,7 +193,15 @@ class SAMMP(nn.Module):
         if b * v == 0:
             return hist.new_zeros(b, v, n, self.decoder.n_mix, N_PARAMS)
         valid = hist_mask & agent_mask.unsqueeze(-1)
+        rotation = None
+        if self.frame == "ego_heading":
+            rotation = ego_heading_rotation(hist, valid)
+            hist = rotate_points(hist, rotation)
+            lanes = None if lanes is None else rotate_points(lanes, rotation)
         origin = last_position(hist, valid).reshape(b * v, 2)
+        # direct means are offsets from the constant-velocity path (MixtureDecoder)
+        direct = self.decoder.means == "direct"
+        velocity = last_velocity(hist, valid).reshape(b * v, 2) if direct else None
         vehicles = Packing(agent_mask)
 
         feats = point_features(
@@ -177,10 +216,14 @@ class SAMMP(nn.Module):
         if self.forecast_attention is not None:
             full = vehicles.unpack(seq, dim=1).view(n, b, v, d)
             seq = vehicles.pack(self.forecast_attention(full, agent_mask).view(n, b * v, d), 1)
-        mixture = self.decoder(seq, vehicles.pack(origin))  # (T, N_real, M, 6)
+        packed_velocity = None if velocity is None else vehicles.pack(velocity)
+        mixture = self.decoder(seq, vehicles.pack(origin), packed_velocity)  # (T, N_real, M, 6)
         placeholder = self.decoder(seq.new_zeros(n, 1, d), origin.new_zeros(1, 2))  # (T, 1, M, 6)
         mixture = vehicles.unpack(mixture, dim=1, fill=placeholder)
-        return mixture.view(n, b, v, *mixture.shape[-2:]).permute(1, 2, 0, 3, 4).contiguous()
+        mixture = mixture.view(n, b, v, *mixture.shape[-2:]).permute(1, 2, 0, 3, 4)
+        if rotation is not None:
+            mixture = rotate_mixture(mixture, rotation.transpose(-1, -2))
+        return mixture.contiguous()
 
 
 def _check_config(config: ModelConfig) -> None:
@@ -204,8 +247,15 @@ def _check_config(config: ModelConfig) -> None:
             raise ConfigError(f"model.{key}: expected {expected}, got {getattr(config, key)!r}")
 
 
-def build_model(config: ModelConfig, *, n_pred: int = 25) -> SAMMP:
-    """SAMMP, or its lane variant when ``config.lanes``; ``n_pred`` is forward's default T."""
+def build_model(config: ModelConfig, *, n_pred: int = 25, frame: Frame = "world") -> SAMMP:
+    """SAMMP, or its lane variant when ``config.lanes``; ``n_pred`` is forward's default T,
+    ``frame`` the scene frame it forecasts in (``scenes.frame``)."""
     if isinstance(n_pred, bool) or not isinstance(n_pred, int) or n_pred < 1:
         raise ConfigError(f"n_pred: expected an integer >= 1, got {n_pred!r}")
-    return SAMMP(config, n_pred=n_pred)
+    return SAMMP(config, n_pred=n_pred, frame=frame)
+
+
+def model_for(config: Config) -> SAMMP:
+    """The model a run's config describes: ``config.model``, forecasting ``scenes.future``
+    steps in ``scenes.frame``."""
+    return build_model(config.model, n_pred=config.scenes.future, frame=config.scenes.frame)

@@ -9,14 +9,15 @@ with the leftmost lane on top. Axes are in metres with equal aspect.
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from pathlib import Path
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from sammp_ext.io import atomic_write_bytes
 
 DPI = 100
 TITLE_SIZE = 11
@@ -31,18 +32,10 @@ def new_figure(figsize: tuple[float, float]) -> Figure:
 
 def save_png(fig: Figure, out: str | Path, dpi: int = DPI) -> Path:
     """Write ``fig`` as a PNG of ``figsize * dpi`` pixels, atomically; returns the path."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".png", dir=out.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    atomic_write_bytes(out, buffer.getvalue())
+    return Path(out)
 
 
 def to_view(points: np.ndarray) -> np.ndarray:

@@ -20,10 +20,10 @@ from torch import nn
 
 from sammp_ext.config import Config, ModelConfig, from_dict, to_dict
 from sammp_ext.errors import SammpError
-from sammp_ext.models import build_model
+from sammp_ext.models import model_for
 
 FORMAT = "sammp-ext-checkpoint"
-VERSION = 2  # 2: no scheduler state (the learning rate is a function of the step)
+VERSION = 3  # 2: no scheduler state; 3: model.means, scenes.frame
 LAST, BEST = "last.pt", "best.pt"
 
 # Keys a resumed run may change: they do not alter the weights it reaches.
@@ -269,6 +269,6 @@ def load_model(
     from a checkpoint file or a run folder (its ``best.pt``, else ``last.pt``)."""
     checkpoint = load_checkpoint(checkpoint_of_run(run_dir_or_checkpoint), map_location="cpu")
     config = checkpoint.config
-    model = build_model(config.model, n_pred=config.scenes.future)
+    model = model_for(config)
     load_state(model, checkpoint)
     return model.to(map_location).eval(), config

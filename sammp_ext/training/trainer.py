@@ -28,7 +28,7 @@ from tqdm import tqdm
 from sammp_ext.config import Config, write_config
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, collate_scenes
 from sammp_ext.errors import ConfigError, DataError, SammpError
-from sammp_ext.models import build_model
+from sammp_ext.models import model_for
 from sammp_ext.training.checkpoint import (
     BEST,
     LAST,
@@ -234,7 +234,7 @@ class _Run:
         self.config, self.ctx, self.run_dir, self.progress = config, ctx, run_dir, progress
         tc = config.train
         seed_all(tc.seed)
-        self.model = build_model(config.model, n_pred=config.scenes.future).to(ctx.device)
+        self.model = model_for(config).to(ctx.device)
         if init_state is not None:  # fine-tuning: every rank loads, before the DDP wrapper
             try:
                 self.model.load_state_dict(init_state)

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from sammp_ext.trajectories.gaussians import full2, pairwise_w2_squared
-from sammp_ext.trajectories.mixture import Mixtures, validate_mixtures
+from sammp_ext.trajectories.mixture import Mixtures, prune_components, validate_mixtures
 from sammp_ext.trajectories.tracking import TrajectoryBatch
 
 Baseline = Literal["index", "greedy", "hungarian"]
@@ -68,10 +68,12 @@ def _successors(mx: Mixtures, method: Baseline) -> np.ndarray:
 
 
 def track_baseline(
-    mixtures: np.ndarray, method: Baseline, weight_tol: float = 1e-4
+    mixtures: np.ndarray, method: Baseline, weight_tol: float = 1e-4, min_weight: float = 0.0
 ) -> TrajectoryBatch:
-    """M chained trajectories per agent from mixtures ``(N, T, M, 6)``."""
-    mx = validate_mixtures(mixtures, weight_tol)
+    """M chained trajectories per agent from mixtures ``(N, T, M, 6)``; with ``min_weight``,
+    the components below it are pruned first (``prune_components``) and the chains that end
+    on a pruned component (probability 0) are left out."""
+    mx = validate_mixtures(prune_components(mixtures, min_weight), weight_tol)
     n, t, m = mx.shape
     succ = _successors(mx, method)
     chain = np.empty((n, t, m), dtype=np.intp)  # component of chain k at step t
@@ -87,12 +89,13 @@ def track_baseline(
     pos = mx.means[rows, steps, chain]  # (N, T, M, 2)
     cov = mx.covs[rows, steps, chain]
     comp = chain.transpose(0, 2, 1).reshape(n * m, t)
+    keep = prob.reshape(-1) > 0 if min_weight > 0 else slice(None)
     return TrajectoryBatch(
-        agent=np.repeat(np.arange(n), m),
-        probability=prob.reshape(-1),
-        positions=pos.transpose(0, 2, 1, 3).reshape(n * m, t, 2),
-        covariances=full2(cov.transpose(0, 2, 1, 3).reshape(n * m, t, 3)),
-        components=comp,
-        members=comp[:, :, None] == np.arange(m),
+        agent=np.repeat(np.arange(n), m)[keep],
+        probability=prob.reshape(-1)[keep],
+        positions=pos.transpose(0, 2, 1, 3).reshape(n * m, t, 2)[keep],
+        covariances=full2(cov.transpose(0, 2, 1, 3).reshape(n * m, t, 3))[keep],
+        components=comp[keep],
+        members=(comp[:, :, None] == np.arange(m))[keep],
         n_agents=n,
     )

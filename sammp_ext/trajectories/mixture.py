@@ -101,3 +101,22 @@ def to_mixture_array(means: np.ndarray, covs: np.ndarray, weights: np.ndarray) -
     return np.concatenate(
         [means, sx[..., None], sy[..., None], rho[..., None], weights[..., None]], axis=-1
     )
+
+
+def prune_components(mixtures: np.ndarray, min_weight: float) -> np.ndarray:
+    """``(..., T, M, 6)`` mixtures with every component whose weight at a step is below
+    ``min_weight`` given weight 0 there, and the rest renormalised (the heaviest component of
+    a step is always kept). A copy; ``min_weight <= 0`` returns the input unchanged.
+
+    A decoder keeps spending some of its M components on futures it gives almost no weight;
+    nothing in the loss holds their means near the road, so they drift (docs/trajectories.md).
+    """
+    arr = np.asarray(mixtures)
+    if min_weight <= 0:
+        return arr
+    weight = arr[..., 5]
+    heaviest = weight == weight.max(axis=-1, keepdims=True)
+    kept = np.where((weight >= min_weight) | heaviest, weight, 0.0)
+    out = arr.astype(np.float64, copy=True)
+    out[..., 5] = kept / kept.sum(axis=-1, keepdims=True)
+    return out
