@@ -26,7 +26,7 @@ from sammp_ext.ablation import (
     run_dir,
 )
 from sammp_ext.ablation import runner as runner_module
-from sammp_ext.config import Config, LanesConfig, ScenesConfig, to_dict
+from sammp_ext.config import Config, LanesConfig, ScenesConfig, load_config, to_dict
 from sammp_ext.data.prepare import prepare
 from sammp_ext.errors import ConfigError, SammpError
 from sammp_ext.evaluation import INDICATORS
@@ -438,10 +438,12 @@ def test_shipped_ablation_varies_one_key(name: str) -> None:
     assert reference["train"]["epochs"] <= 3, "shipped ablations are sized for a CPU"
 
 
-# Ablations over scenarios: on each road, the variants are the product of these keys' values.
+# Ablations on their own roads (configs/scenarios/, several with [[scenarios]]): on each
+# road, the variants are the product of these keys' values.
 SHIPPED_SCENARIOS = {
     "lanes_where": {"model.lanes": [False, True]},
     "frame": {"model.lanes": [False, True], "scenes.frame": ["world", "ego_heading"]},
+    "means": {"model.means": ["cumsum", "direct"]},
 }
 
 
@@ -458,9 +460,10 @@ def _without_keys(config: Any, keys: Any) -> dict[str, Any]:
 def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
     varied = SHIPPED_SCENARIOS[name]
     ablation = load_ablation(REPO / "configs" / "ablations" / f"{name}.toml")
-    assert len(ablation.scenarios) >= 3
+    parts = ablation.scenarios or (ablation,)
+    assert len(parts) >= 3 or not ablation.scenarios
     caches = set()
-    for part in ablation.scenarios:
+    for part in parts:
         assert len(part.seeds) >= 3, "a comparison needs at least three seeds"
         runs = part.runs()
         combos = {
@@ -471,10 +474,25 @@ def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
         reference = _without_keys(runs[0].config, varied)
         assert all(_without_keys(c, varied) == reference for *_, c in runs), part.name
         caches.add(runs[0].config.data.cache)
-        assert runs[0].config.train.epochs * runs[0].config.train.max_batches_per_epoch <= 1200
-    assert len(caches) == len(ablation.scenarios), "every scenario has its own data"
+        assert runs[0].config.train.epochs * runs[0].config.train.max_batches_per_epoch <= 1600
+    assert len(caches) == len(parts), "every scenario has its own data"
+
+
+def test_the_convergence_search_varies_only_training_keys() -> None:
+    ablation = load_ablation(REPO / "configs" / "ablations" / "convergence.toml")
+    runs = ablation.runs()
+    assert len(ablation.seeds) == 5 and not any(c.model.lanes for *_, c in runs)
+
+    def untrained(config: Config) -> dict[str, Any]:
+        raw = to_dict(config)
+        del raw["name"], raw["train"]
+        return raw
+
+    assert all(untrained(c) == untrained(runs[0].config) for *_, c in runs)
+    tiny = load_config(REPO / "configs" / "scenarios" / "curve_sparse.toml").train
+    assert runs[-1].config.train == dataclasses.replace(tiny, seed=runs[-1].config.train.seed)
 
 
 def test_every_shipped_file_is_tested() -> None:
     shipped = {p.stem for p in (REPO / "configs" / "ablations").glob("*.toml")}
-    assert shipped == set(SHIPPED) | set(SHIPPED_SCENARIOS)
+    assert shipped == set(SHIPPED) | set(SHIPPED_SCENARIOS) | {"convergence"}

@@ -234,6 +234,17 @@ def test_cosine_schedule_follows_the_closed_form_over_the_whole_run() -> None:
     assert all(a > b > 0 for a, b in itertools.pairwise(lrs))
 
 
+def test_warm_up_ramps_linearly_then_hands_over_to_the_schedule() -> None:
+    overrides = ["train.lr=0.01", "train.epochs=4", "train.warmup_steps=10"]
+    train = load_config(None, overrides).train
+    plain = load_config(None, overrides[:2]).train
+    cosine = [learning_rate(plain, s, s // 25, 25) for s in range(100)]
+    lrs = [learning_rate(train, s, s // 25, 25) for s in range(100)]
+    for step in range(10):  # (step + 1) / 10 of the cosine's rate
+        assert lrs[step] == pytest.approx(cosine[step] * (step + 1) / 10)
+    assert lrs[10:] == cosine[10:]
+
+
 def test_exponential_schedule_is_constant_within_an_epoch() -> None:
     train = load_config(
         None, ["train.lr=0.01", "train.lr_schedule=exponential", "train.lr_decay=0.5"]
