@@ -9,7 +9,7 @@ import pytest
 from scipy import stats
 
 from sammp_ext.ablation.record import RunRecord
-from sammp_ext.ablation.report import significance_table
+from sammp_ext.ablation.report import p_text, significance_table
 
 
 def _record(variant: str, seed: int, mnll: float, rmse: float) -> RunRecord:
@@ -41,8 +41,8 @@ def test_welch_over_seeds_as_scipy_and_marked_below_005() -> None:
     p_far = stats.ttest_ind(far, base, equal_var=False).pvalue
     p_near = stats.ttest_ind(near, base, equal_var=False).pvalue
     lines = {line.split(" | ")[0].strip("| "): line for line in table.splitlines()[2:]}
-    assert f"+1.10 (p {p_far:.2f})*" in lines["far"]
-    assert f"(p {p_near:.2f}) |" in lines["near"] and "*" not in lines["near"]
+    assert f"+1.10 ({p_text(p_far)})*" in lines["far"]
+    assert f"({p_text(p_near)}) |" in lines["near"] and "*" not in lines["near"]
     assert lines["lonely"].count("| -") == 2  # one seed: no test
     assert p_far < 0.05 < p_near
     assert "variant - base" in table.splitlines()[0]

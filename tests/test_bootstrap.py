@@ -93,3 +93,26 @@ def test_paired_difference_matches_scipy_and_pairing_narrows_it() -> None:
     assert low[0] > 0  # model a is worse on every scene
     own_low, own_high = bootstrap_ratio_interval(sums_b, counts, resamples=4000, sqrt=True)
     assert high[0] - low[0] < 0.5 * (own_high[0] - own_low[0])
+
+
+def test_per_seed_form_is_the_difference_of_seed_means_against_scipy() -> None:
+    """Two seeds per model: each resample recomputes each seed's RMSE, averages the seeds and
+    takes the difference; scipy's paired bootstrap of that statistic is the oracle."""
+    rng = np.random.default_rng(4)
+    counts = rng.integers(1, 4, size=(300, 1)).astype(float)
+    hard = rng.gamma(2.0, 1.5, size=(300, 1))
+    runs = [counts * (hard + rng.normal(m, 0.3, size=(300, 1))) ** 2 for m in (0.4, 0.5, 0.0, 0.1)]
+    low, high = bootstrap_difference_interval(runs[:2], runs[2:], counts, resamples=4000, sqrt=True)
+
+    def statistic(a1, a2, b1, b2, c, axis=-1):
+        f = [np.sqrt(x.sum(axis=axis) / c.sum(axis=axis)) for x in (a1, a2, b1, b2)]
+        return (f[0] + f[1]) / 2 - (f[2] + f[3]) / 2
+
+    data = (*(r[:, 0] for r in runs), counts[:, 0])
+    ref = stats.bootstrap(data, statistic, paired=True, vectorized=True, n_resamples=4000,
+                          method="percentile", random_state=1).confidence_interval  # fmt: skip
+    width = ref.high - ref.low
+    assert low[0] == pytest.approx(ref.low, abs=0.05 * width)
+    assert high[0] == pytest.approx(ref.high, abs=0.05 * width)
+    point = statistic(*(d[:, None] for d in data), axis=0)[0]
+    assert low[0] < point < high[0]

@@ -152,9 +152,9 @@ def compare(
     side has fewer than 2 finite seeds. Welch's t-test (unequal variances, two-sided,
     ``scipy.stats.ttest_ind(equal_var=False)``); with ``scene_sums`` (every run's per-scene
     sums, all on the same scenes) also the ``1 - level`` paired percentile bootstrap interval
-    over scenes of the difference of the seed-averaged indicator
-    (``bootstrap_difference_interval``). Significant: p < ``level`` and, with scene sums, an
-    interval that excludes 0."""
+    over scenes of the same difference of seed means, each seed's indicator recomputed on
+    every resample of the scenes (``bootstrap_difference_interval``). Significant: p <
+    ``level`` and, with scene sums, an interval that excludes 0."""
     from scipy import stats
 
     from sammp_ext.metrics.bootstrap import bootstrap_difference_interval
@@ -163,22 +163,24 @@ def compare(
         v = np.array([r.metrics[GROUP][indicator][i] for r in records if r.variant == variant])
         return v[np.isfinite(v)]
 
-    def pooled(sums: SceneSums, variant: str, quantity: str) -> np.ndarray | None:
-        """The seed mean of the variant's per-scene sums ``(S, H)``; None without them."""
+    def per_seed(sums: SceneSums, variant: str, quantity: str) -> list[np.ndarray] | None:
+        """The variant's per-scene sums ``(S, H)``, one per seed; None without them."""
         runs = [sums.get((r.variant, r.seed)) for r in records if r.variant == variant]
         if not runs or any(a is None for a in runs):
             return None
-        return np.mean([a[quantity] for a in runs if a is not None], axis=0)
+        return [a[quantity] for a in runs if a is not None]
 
     interval = None
     if scene_sums is not None:
         quantity = _SCENE_QUANTITY[indicator]
-        a, b = pooled(scene_sums, other, quantity), pooled(scene_sums, reference, quantity)
-        counts = pooled(scene_sums, reference, "count")
-        if a is not None and b is not None and counts is not None and a.shape == b.shape:
+        runs_a = per_seed(scene_sums, other, quantity)
+        runs_b = per_seed(scene_sums, reference, quantity)
+        counts = per_seed(scene_sums, reference, "count")
+        if runs_a and runs_b and counts and len({x.shape for x in (*runs_a, *runs_b)}) == 1:
             interval = bootstrap_difference_interval(
-                a, b, counts, level=1 - level, resamples=resamples, sqrt=indicator == "rmse"
-            )
+                runs_a, runs_b, counts[0], level=1 - level, resamples=resamples,
+                sqrt=indicator == "rmse",
+            )  # fmt: skip
     out: list[Comparison | None] = []
     for i in range(len(horizons)):
         a, b = values(other, i), values(reference, i)
@@ -192,6 +194,11 @@ def compare(
             Comparison(float(a.mean() - b.mean()), p, low, high, p < level and excludes_zero)
         )
     return out
+
+
+def p_text(p: float) -> str:
+    """``p 0.04``, or ``p < 0.01`` below that (two decimals say all a table needs)."""
+    return "p < 0.01" if p < 0.01 else f"p {p:.2f}"
 
 
 def significant_cells(
@@ -237,7 +244,7 @@ def significance_table(
                 if c is None:
                     cells.append("-")
                     continue
-                text = f"{c.difference:+.2f} (p {c.p:.2f}"
+                text = f"{c.difference:+.2f} ({p_text(c.p)}"
                 if math.isfinite(c.low):
                     text += f", [{c.low:+.2f}, {c.high:+.2f}]"
                 cells.append(text + ")" + ("*" if c.significant else ""))

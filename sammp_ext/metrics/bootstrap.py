@@ -9,6 +9,8 @@ resampled values: the ``level`` interval of the indicator over scenes.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 CHUNK = 64  # resamples drawn at a time: a (CHUNK, S) weight matrix
@@ -43,8 +45,8 @@ def bootstrap_ratio_interval(
 
 
 def bootstrap_difference_interval(
-    sums_a: np.ndarray,
-    sums_b: np.ndarray,
+    sums_a: np.ndarray | Sequence[np.ndarray],
+    sums_b: np.ndarray | Sequence[np.ndarray],
     counts: np.ndarray,
     *,
     level: float = 0.95,
@@ -52,16 +54,23 @@ def bootstrap_difference_interval(
     seed: int = 0,
     sqrt: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The paired percentile interval of ``f(sums_a) - f(sums_b)``, ``f(s) = sum(s) /
-    sum(counts)`` (its square root with ``sqrt``), over scenes: both models scored on the
-    same ``(S, H)`` scenes, each resample draws the same scenes for both.
+    """The paired percentile interval, over scenes, of ``mean_k f(a_k) - mean_k f(b_k)``,
+    ``f(s) = sum(s) / sum(counts)`` (its square root with ``sqrt``).
+
+    ``sums_a`` and ``sums_b`` are one ``(S, H)`` array each, or one per seed of each model
+    (the mean over seeds of each seed's indicator, as an ablation reports it), all scored on
+    the same scenes with the same ``counts``; every resample draws the same scenes for all.
 
     Returns ``(low, high)``, each ``(H,)``: an interval that excludes 0 says the difference
     is larger than the test scenes' own spread.
     """
-    a, b = _resampled_ratios([sums_a, sums_b], counts, resamples, seed, level)
+    runs_a = [sums_a] if isinstance(sums_a, np.ndarray) else list(sums_a)
+    runs_b = [sums_b] if isinstance(sums_b, np.ndarray) else list(sums_b)
+    ratios = _resampled_ratios([*runs_a, *runs_b], counts, resamples, seed, level)
     if sqrt:
-        a, b = np.sqrt(a), np.sqrt(b)
+        ratios = [np.sqrt(r) for r in ratios]
+    a = np.mean(ratios[: len(runs_a)], axis=0)
+    b = np.mean(ratios[len(runs_a) :], axis=0)
     return _percentiles(a - b, level)
 
 
