@@ -11,7 +11,7 @@ import dataclasses
 import itertools
 import os
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -151,15 +151,20 @@ def _grid(table: Any, path: Path) -> list[Variant]:
     return [Variant(_auto_name(o), o) for o in (tuple(zip(keys, c, strict=True)) for c in combos)]
 
 
-def _listed(entries: Any, path: Path) -> list[Variant]:
+def _tables(entries: Any, path: Path, key: str) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The tables of an array ``[[key]]``, each with its place for messages."""
     if not isinstance(entries, list) or not entries:
-        raise ConfigError(f"{path}: variants: expected a non-empty array of tables [[variants]]")
-    variants = []
+        raise ConfigError(f"{path}: {key}: expected a non-empty array of tables [[{key}]]")
     for i, entry in enumerate(entries):
-        where = f"{path}: variants[{i}]"
+        where = f"{path}: {key}[{i}]"
         if not isinstance(entry, Mapping):
-            raise ConfigError(f"{where}: expected a table of section.key = value")
-        entry = dict(entry)
+            raise ConfigError(f"{where}: expected a table of name and section.key = value")
+        yield where, dict(entry)
+
+
+def _listed(entries: Any, path: Path) -> list[Variant]:
+    variants = []
+    for where, entry in _tables(entries, path, "variants"):
         name = entry.pop("name", None)
         overrides = _flatten(entry, where)
         if name is None:
@@ -241,14 +246,8 @@ def _scenarios(entries: Any, path: Path, parent: Ablation, base: Any) -> tuple[A
     """``[[scenarios]]``: each a ``name``, an optional ``base`` config (else the file's),
     ``seeds`` (else the file's) and ``description``, and overrides (the file's ``[set]`` and
     ``--set`` apply after them)."""
-    if not isinstance(entries, list) or not entries:
-        raise ConfigError(f"{path}: scenarios: expected a non-empty array of tables [[scenarios]]")
     out = []
-    for i, entry in enumerate(entries):
-        where = f"{path}: scenarios[{i}]"
-        if not isinstance(entry, Mapping):
-            raise ConfigError(f"{where}: expected a table with name, base and section.key = value")
-        entry = dict(entry)
+    for where, entry in _tables(entries, path, "scenarios"):
         name = entry.pop("name", None)
         if not isinstance(name, str) or not _FOLDER_SAFE.fullmatch(name):
             raise ConfigError(f"{where}.name: expected a folder name, got {name!r}")
