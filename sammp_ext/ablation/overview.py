@@ -92,7 +92,8 @@ def write_overview(
     if ablation.description:
         lines += [ablation.description.strip(), ""]
     lines += [
-        f"From `{ablation.path}`; seeds {seeds}; test split. Each cell: mean ± 95 % Student t "
+        f"From `{ablation.path}`; seeds {seeds} unless a scenario says otherwise; test split. "
+        "Each cell: mean ± 95 % Student t "
         "half-width over the seeds that finished (`sammp_ext.metrics.intervals`). Each "
         "scenario's own folder holds its full report.",
         "",
@@ -104,15 +105,17 @@ def write_overview(
         lines += [f"## {scenario}", ""]
         if part.description:
             lines += [part.description.strip(), ""]
-        lines += [f"Base config `{part.base}`; runs in `{folder}`.", ""]
+        part_seeds = ", ".join(map(str, part.seeds))
+        lines += [f"Base config `{part.base}`; seeds {part_seeds}; runs in `{folder}`.", ""]
         if not records:
             lines += ["No run finished.", ""]
             continue
         sums = scene_sums_of(records, folder)
         lines += [*scenario_table(records, names), ""]
         lines += [
-            f"Against `{names[0]}`, ego: difference, Welch p over seeds, [95 % paired scene "
-            "bootstrap interval]; * where both exclude no difference.",
+            f"Against `{names[0]}`, ego: difference of the seed means (Welch's p over seeds, "
+            "[95 % paired bootstrap interval over the test scenes]); * where both say it "
+            "differs: p < 0.05 and an interval without 0.",
             "",
             significance_table(records, names, horizons_of(records), sums),
             "",
