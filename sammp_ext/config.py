@@ -33,7 +33,97 @@ MODEL_TIME_SCENE_KEYS = ("frame",)
 
 
 @dataclass(frozen=True)
-class DataConfig:
+class Rule:
+    """The range a numeric key must lie in: ``text`` as docs/config.md shows it."""
+
+    text: str
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def holds(self, value: float) -> bool:
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+
+def at_least(low: float) -> Rule:
+    return Rule(f">= {low:g}", low=low)
+
+
+def above(low: float) -> Rule:
+    return Rule(f"> {low:g}", low=low, low_open=True)
+
+
+def between(low: float, high: float, *, low_open: bool = False, high_open: bool = False) -> Rule:
+    text = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    return Rule(text, low, high, low_open, high_open)
+
+
+POSITIVE, NON_NEGATIVE, COUNT = above(0), at_least(0), at_least(1)
+FINITE = Rule("finite")
+# Every numeric key's range, checked whenever a section is built (``_Checked``); a float key
+# without a rule must still be finite.
+RULES: dict[str, dict[str, Rule]] = {
+    "data": {"hz": POSITIVE},
+    "scenes": {
+        "rate_hz": POSITIVE, "history": COUNT, "future": COUNT, "neighbour_range_m": POSITIVE,
+        "adjacent_lanes": NON_NEGATIVE, "sample_stride": COUNT,
+        "split_train": between(0, 1, low_open=True, high_open=True),
+        "split_val": between(0, 1, low_open=True), "max_vehicles": COUNT, "keep_one_in": COUNT,
+    },
+    "lanes": {
+        "lane_width_m": POSITIVE, "behind_m": NON_NEGATIVE, "ahead_m": POSITIVE,
+        "points": at_least(2), "max_distance_m": POSITIVE, "max_lanes": COUNT,
+    },
+    "simulation": {
+        "seconds": POSITIVE, "warmup_s": NON_NEGATIVE, "seed": NON_NEGATIVE,
+        "demand_veh_h_lane": NON_NEGATIVE, "ramp_demand_veh_h": NON_NEGATIVE,
+        "truck_fraction": between(0, 1), "speed_factor_dev": NON_NEGATIVE,
+        "speed_factor_mean": POSITIVE, "sigma": between(0, 1), "tau": POSITIVE,
+        "accel": POSITIVE, "decel": POSITIVE, "bottleneck_speed_m_s": NON_NEGATIVE,
+        "demand_levels": POSITIVE, "bottleneck_levels": POSITIVE,
+        "lane_change_duration_s": POSITIVE, "lc_strategic": NON_NEGATIVE,
+        "lc_cooperative": between(0, 1), "lc_speed_gain": NON_NEGATIVE,
+        "position_noise_m": NON_NEGATIVE,
+    },
+    "model": {
+        "feature_size": COUNT, "heads": COUNT, "n_mix": COUNT, "sigma_min": POSITIVE,
+        "decoder_hidden": COUNT, "dropout": between(0, 1, high_open=True),
+        "input_scale_m": POSITIVE,
+    },
+    "train": {
+        "epochs": COUNT, "batch_size": COUNT, "lr": POSITIVE, "lr_decay": POSITIVE,
+        "warmup_steps": NON_NEGATIVE, "weight_decay": NON_NEGATIVE, "seed": NON_NEGATIVE,
+        "max_batches_per_epoch": NON_NEGATIVE, "max_val_batches": NON_NEGATIVE,
+        "num_workers": NON_NEGATIVE, "threads": NON_NEGATIVE, "log_every": COUNT,
+    },
+}  # fmt: skip
+
+
+class _Checked:
+    """A config section whose numeric keys are checked against ``RULES`` when it is built."""
+
+    def __post_init__(self) -> None:
+        section = next(name for name, cls in SECTIONS.items() if cls is type(self))
+        rules = RULES[section]
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            numbers = [v for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+            rule = rules.get(f.name, FINITE if any(isinstance(v, float) for v in numbers) else None)
+            for v in numbers:
+                if rule is not None and not rule.holds(v):
+                    raise ConfigError(
+                        f"{section}.{f.name}: expected a value {rule.text}, got {value!r}"
+                    )
+
+
+@dataclass(frozen=True)
+class DataConfig(_Checked):
     """Where the raw data comes from and where its cache goes."""
 
     source: Literal["sumo", "ngsim", "deo-mat", "tracks"]  # the source adapter (required)
@@ -45,7 +135,7 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
-class ScenesConfig:
+class ScenesConfig(_Checked):
     """The scene protocol of Deo & Trivedi (CS-LSTM), in metres."""
 
     rate_hz: float = 5.0  # rate of the scene tracks after resampling by frame number [Hz]
@@ -61,9 +151,17 @@ class ScenesConfig:
     keep_one_in: int = 1  # keep one vehicle in this many per recording (match a sampled set)
     frame: Frame = "world"  # the model's frame: as recorded, or turned to the ego's heading
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.split_val < self.split_train:
+            raise ConfigError(
+                f"scenes.split_val: expected a value >= scenes.split_train = {self.split_train}, "
+                f"got {self.split_val}"
+            )
+
 
 @dataclass(frozen=True)
-class LanesConfig:
+class LanesConfig(_Checked):
     """Lane ids when the data has none, and the lane windows given to the lane variant."""
 
     assign: Literal["auto", "data", "centerlines", "bands"] = "auto"  # how lane ids are found
@@ -77,7 +175,7 @@ class LanesConfig:
 
 
 @dataclass(frozen=True)
-class SimulationConfig:
+class SimulationConfig(_Checked):
     """A SUMO scenario: `sammp-ext simulate` and `make demo` read this section."""
 
     scenario: Literal["ngsim-like", "merge", "curve", "us101"] = "ngsim-like"  # built-in scenario
@@ -105,7 +203,7 @@ class SimulationConfig:
 
 
 @dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(_Checked):
     """SAMMP and its lane-attention variant. Defaults are the paper's."""
 
     lanes: bool = False  # the lane-attention variant
@@ -123,7 +221,7 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(_Checked):
     """The training job."""
 
     epochs: int = 10  # passes over the training split
@@ -236,7 +334,11 @@ def _section_from_dict(cls: type, values: Mapping[str, Any], where: str) -> Any:
             kwargs[name] = _check_value(values[name], hints[name], key)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigError(f"{key}: missing required value ({_type_name(hints[name])})")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        source = where.rpartition(": ")[0]
+        raise ConfigError(f"{source}: {exc}" if source else str(exc)) from exc
 
 
 def from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
@@ -397,7 +499,7 @@ def config_reference() -> str:
     lines = ["# Configuration reference", "", "Generated by `sammp-ext config-reference`.", ""]
     for section, cls in SECTIONS.items():
         lines += [f"## [{section}]", "", (cls.__doc__ or "").strip(), ""]
-        lines += ["| key | type | default | meaning |", "|---|---|---|---|"]
+        lines += ["| key | type | default | range | meaning |", "|---|---|---|---|---|"]
         comments: dict[str, str] = {}
         for line in inspect.getsource(cls).splitlines():
             stripped = line.strip()
@@ -407,6 +509,12 @@ def config_reference() -> str:
         for f in dataclasses.fields(cls):
             default = "required" if f.default is dataclasses.MISSING else f"`{f.default!r}`"
             meaning = comments.get(f.name, "").replace("|", "\\|")
-            lines.append(f"| `{f.name}` | {_type_name(hints[f.name])} | {default} | {meaning} |")
+            rule = RULES[section].get(f.name)
+            if rule is None and hints[f.name] is float:
+                rule = FINITE
+            allowed = rule.text if rule else ""
+            lines.append(
+                f"| `{f.name}` | {_type_name(hints[f.name])} | {default} | {allowed} | {meaning} |"
+            )
         lines.append("")
     return "\n".join(lines)

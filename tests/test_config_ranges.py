@@ -1,0 +1,81 @@
+"""Every numeric key's range is checked when its section is built (from a file, --set or
+Python): a value just outside the rule is a ConfigError naming the key, the value and the
+rule; the CLI exits with 2 and writes nothing. Also docs/config.md shows every rule."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sammp_ext.config import RULES, SECTIONS, load_config
+from sammp_ext.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+CASES = [(s, k, r) for s, keys in RULES.items() for k, r in keys.items()]
+
+
+def _outside(rule, integer: bool) -> float:
+    """A value just outside the rule's range, on its lower side (else its upper side)."""
+    if math.isfinite(rule.low):
+        step = 1 if integer else 1e-6
+        return rule.low if rule.low_open else rule.low - step
+    return rule.high if rule.high_open else rule.high + 1e-6
+
+
+@pytest.mark.parametrize(("section", "key", "rule"), CASES, ids=[f"{s}.{k}" for s, k, _ in CASES])
+def test_a_value_outside_the_rule_is_refused_and_the_default_is_inside(section, key, rule) -> None:
+    cls = SECTIONS[section]
+    field = {f.name: f for f in dataclasses.fields(cls)}[key]
+    default = field.default
+    is_tuple = isinstance(default, tuple)
+    integer = isinstance(default, int) and not isinstance(default, bool)
+    bad = _outside(rule, integer)
+    value = [bad] if is_tuple else (int(bad) if integer else bad)
+    data = ["data.source=sumo"] if section != "data" else []
+    with pytest.raises(ConfigError) as info:
+        load_config(None, [*data, (f"{section}.{key}", value)])
+    message = str(info.value)
+    assert f"{section}.{key}" in message and rule.text in message
+    for v in default if is_tuple else (default,):
+        assert rule.holds(v), f"the default of {section}.{key} breaks its own rule"
+
+
+def test_infinite_floats_are_refused_even_without_a_rule() -> None:
+    with pytest.raises(ConfigError, match=r"train.grad_clip: expected a value finite"):
+        load_config(None, [("train.grad_clip", math.inf)])
+    assert load_config(None, [("train.grad_clip", -1.0)]).train.grad_clip == -1.0  # 0 or less: off
+
+
+def test_sections_built_in_python_are_checked_too() -> None:
+    from sammp_ext.config import ScenesConfig, TrainConfig
+
+    with pytest.raises(ConfigError, match="train.batch_size: expected a value >= 1, got -4"):
+        TrainConfig(batch_size=-4)
+    with pytest.raises(
+        ConfigError, match="scenes.split_val: expected a value >= scenes.split_train"
+    ):
+        ScenesConfig(split_train=0.8, split_val=0.7)
+
+
+def test_the_cli_exits_with_2_and_writes_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "sammp_ext", "train", str(REPO / "configs" / "tiny.toml"),
+         "--set", "train.lr=-0.01", "--out", str(out)],
+        capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert "train.lr: expected a value > 0, got -0.01" in result.stderr
+    assert "Traceback" not in result.stderr and not out.exists()
+
+
+def test_docs_config_md_states_every_rule() -> None:
+    text = (REPO / "docs" / "config.md").read_text()
+    for section, keys in RULES.items():
+        for key, rule in keys.items():
+            assert f"| `{key}` |" in text and f"| {rule.text} |" in text, f"{section}.{key}"
