@@ -72,7 +72,7 @@ RULES: dict[str, dict[str, Rule]] = {
     "scenes": {
         "rate_hz": POSITIVE, "history": COUNT, "future": COUNT, "neighbour_range_m": POSITIVE,
         "adjacent_lanes": NON_NEGATIVE, "sample_stride": COUNT,
-        "split_train": between(0, 1, low_open=True, high_open=True),
+        "split_train": between(0, 1, low_open=True),
         "split_val": between(0, 1, low_open=True), "max_vehicles": COUNT, "keep_one_in": COUNT,
     },
     "lanes": {

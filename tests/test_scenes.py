@@ -317,3 +317,16 @@ def test_lane_ids_from_bands_centerlines_and_data() -> None:
         build_scenes(_no_lane_ids(x, lines, partial), ScenesConfig(), LanesConfig(assign="data"))
     with pytest.raises(DataError, match="has no centerlines"):
         build_scenes(_no_lane_ids(x), ScenesConfig(), LanesConfig(assign="centerlines"))
+
+
+def test_deo_compat_splits_in_single_precision_as_matlab_does() -> None:
+    """0.7 in single precision is 0.699999988079071...; times 45 that is 31.4999994636, whose
+    nearest single is 31.5 (ulp 1.9e-6), which MATLAB rounds up to 32; in double, 0.7 * 45 =
+    31.499999999999996 rounds to 31. The issue's count: 292 max ids of 1-20 000 differ."""
+    compat = ScenesConfig(deo_compat=True)
+    assert split_limits(45, ScenesConfig()) == (31, 36)
+    assert split_limits(45, compat) == (32, 36)
+    differ = [
+        m for m in range(1, 20_001) if split_limits(m, ScenesConfig()) != split_limits(m, compat)
+    ]
+    assert len(differ) == 292 and differ[:3] == [45, 85, 165]

@@ -60,14 +60,21 @@ def matlab_round(x: np.ndarray | float) -> np.ndarray:
 
 def split_limits(max_id: int, scenes: ScenesConfig) -> tuple[int, int]:
     """(last train id, last validation id) of a recording whose largest vehicle id is
-    ``max_id``: ``round(split_train * max_id)``, ``round(split_val * max_id)``."""
+    ``max_id``: ``round(split_train * max_id)``, ``round(split_val * max_id)``, rounded half
+    away from zero. The products are in double precision, except under ``deo_compat``: Deo's
+    MATLAB code holds the ids in single-precision arrays, so its products are single (for 292
+    of the max ids 1-20 000, 45 among them, 0.7 x max id rounds the other way)."""
     if not 0.0 <= scenes.split_train <= scenes.split_val <= 1.0:
         raise ConfigError(
             "scenes.split_train, scenes.split_val: expected 0 <= split_train <= split_val <= 1, "
             f"got {scenes.split_train} and {scenes.split_val}"
         )
-    train = int(matlab_round(scenes.split_train * max_id))
-    val = int(matlab_round(scenes.split_val * max_id))
+    if scenes.deo_compat:
+        one = np.float32(max_id)
+        products = (np.float32(scenes.split_train) * one, np.float32(scenes.split_val) * one)
+    else:
+        products = (scenes.split_train * max_id, scenes.split_val * max_id)
+    train, val = (int(matlab_round(p)) for p in products)
     return train, val
 
 
