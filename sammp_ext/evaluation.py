@@ -7,6 +7,7 @@ form ``{"horizons_s": [...], "rows": {NAME: {"mnll": [...], ...}}}``.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -16,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from torch import nn
+from tqdm import tqdm
 
 from sammp_ext.baselines import CVKalman, fit_cv_kalman
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, iter_batches
@@ -96,13 +98,20 @@ def _finite_or_none(value: float) -> float | None:
 def fit_baseline(
     cache: str | Path, *, max_samples: int = 200_000, batch_size: int = 512, progress: bool = True
 ) -> CVKalman:
-    """The CV Kalman baseline with its noise fitted on the cache's training split."""
+    """The CV Kalman baseline with its noise fitted on the cache's training split: on the
+    agents of training scenes drawn uniformly at random until ``max_samples`` agents, then
+    ``max_samples`` of those (``fit_cv_kalman``). The draw ranks every scene by a hash of
+    its recording, ego and frame, so it depends on which scenes the split holds, not on their
+    order in the cache."""
     dataset = SceneDataset(cache, "train")
     if len(dataset) == 0:
         raise SammpError(f"{cache}: the train split is empty; the CV baseline cannot be fitted")
     parts: dict[str, list[np.ndarray]] = {"hist": [], "hist_mask": [], "fut": [], "fut_mask": []}
     taken = 0
-    for batch in iter_batches(dataset, batch_size, progress=progress, desc="fitting cv"):
+    order = np.argsort(_scene_hashes(dataset), kind="stable")
+    chunks = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
+    for chunk in tqdm(chunks, desc="fitting cv", unit="batch", disable=not progress):
+        batch = dataset.__getitems__(chunk)
         real = batch.agent_mask.numpy()
         for name in parts:
             parts[name].append(getattr(batch, name).numpy()[real])
@@ -119,6 +128,28 @@ def fit_baseline(
         dt=dt,
         max_samples=max_samples,
     )
+
+
+def _scene_hashes(dataset: SceneDataset) -> np.ndarray:
+    """(S,) uint64: a hash of each scene's (recording name, ego id, frame), mixed by
+    splitmix64 so that its order is a uniform random permutation of the scenes."""
+    names = np.array(
+        [
+            int.from_bytes(hashlib.sha256(n.encode()).digest()[:8], "little")
+            for n in dataset.recording_names
+        ],
+        dtype=np.uint64,
+    )
+    with np.errstate(over="ignore"):
+        x = names[dataset.recording] if len(names) else np.zeros(len(dataset), np.uint64)
+        for value in (dataset.ego_id, dataset.t0):
+            x = (x ^ value.astype(np.uint64)) * np.uint64(0x9E3779B97F4A7C15)
+            x ^= x >> np.uint64(30)
+            x *= np.uint64(0xBF58476D1CE4E5B9)
+            x ^= x >> np.uint64(27)
+            x *= np.uint64(0x94D049BB133111EB)
+            x ^= x >> np.uint64(31)
+    return x
 
 
 def evaluate(
