@@ -96,7 +96,7 @@ RULES: dict[str, dict[str, Rule]] = {
         "input_scale_m": POSITIVE,
     },
     "train": {
-        "epochs": COUNT, "batch_size": COUNT, "lr": POSITIVE, "lr_decay": POSITIVE,
+        "epochs": NON_NEGATIVE, "batch_size": COUNT, "lr": NON_NEGATIVE, "lr_decay": POSITIVE,
         "warmup_steps": NON_NEGATIVE, "weight_decay": NON_NEGATIVE, "seed": NON_NEGATIVE,
         "max_batches_per_epoch": NON_NEGATIVE, "max_val_batches": NON_NEGATIVE,
         "num_workers": NON_NEGATIVE, "threads": NON_NEGATIVE, "log_every": COUNT,

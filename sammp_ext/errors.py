@@ -17,3 +17,7 @@ class ConfigError(SammpError, ValueError):
 
 class CacheError(SammpError):
     """A cache is missing, of another schema version, or inconsistent."""
+
+
+class FolderLocked(SammpError):
+    """Another job holds the lock of a run or cache folder (the message names its pid)."""

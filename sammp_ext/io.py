@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+
+from sammp_ext.errors import FolderLocked, SammpError
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -31,3 +36,62 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 def up_to_date(output: Path, *sources: Path) -> bool:
     """``output`` exists and is not older than any of ``sources``."""
     return output.is_file() and all(output.stat().st_mtime >= s.stat().st_mtime for s in sources)
+
+
+def lock_path(folder: str | Path) -> Path:
+    """The lock file of ``folder``: the hidden ``.NAME.lock`` beside it (outside the folder,
+    so that a job may replace the folder whole)."""
+    folder = Path(folder)
+    return folder.parent / f".{folder.name}.lock"
+
+
+@contextmanager
+def folder_lock(folder: str | Path, what: str) -> Iterator[None]:
+    """Hold an exclusive OS lock (``fcntl.flock``) on ``folder`` while the block runs.
+
+    A second job on the same folder fails at once with ``FolderLocked``, naming the holder's
+    pid. The OS releases the lock when its holder exits, however it exits, so a killed job
+    leaves no stale lock: only its unlocked lock file, which the next job takes over. The
+    holder removes the file when it is done, so a finished job leaves nothing behind.
+    ``what`` names the job in the message ("training run", "cache build").
+    """
+    path = lock_path(folder)
+    fd = _locked_file(path, Path(folder), what)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        path.unlink(missing_ok=True)  # while still locked: nobody can take the old file now
+        os.close(fd)
+
+
+def _locked_file(path: Path, folder: Path, what: str) -> int:
+    """An open, locked descriptor of ``path``. A holder removes the file on release, so a
+    lock won on a file that is no longer at ``path`` is let go and taken again."""
+    for _ in range(100):
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise SammpError(
+                f"{folder}: cannot create its lock file {path} ({exc.strerror}); expected a "
+                "folder path whose parent is a writable folder"
+            ) from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise FolderLocked(
+                f"{folder}: another {what} is writing here (pid {holder}, lock {path}); wait "
+                "for it to end or choose another folder"
+            ) from None
+        try:
+            current = os.stat(path).st_ino
+        except FileNotFoundError:
+            current = -1
+        if current == os.fstat(fd).st_ino:
+            return fd
+        os.close(fd)  # the file was removed by its holder after we opened it: again
+    raise FolderLocked(f"{folder}: could not take its lock {path}")

@@ -70,7 +70,7 @@ def test_the_cli_exits_with_2_and_writes_nothing(tmp_path: Path) -> None:
         capture_output=True, text=True, cwd=tmp_path,
     )  # fmt: skip
     assert result.returncode == 2
-    assert "train.lr: expected a value > 0, got -0.01" in result.stderr
+    assert "train.lr: expected a value >= 0, got -0.01" in result.stderr
     assert "Traceback" not in result.stderr and not out.exists()
 
 

@@ -45,6 +45,7 @@ from sammp_ext.data.schema import Recording
 from sammp_ext.data.sources import iter_source, reader
 from sammp_ext.data.thinning import thin_recording
 from sammp_ext.errors import CacheError, ConfigError, DataError
+from sammp_ext.io import folder_lock
 
 RecordingsOrLoader = Iterable[Recording] | Callable[[], Iterable[Recording]]
 
@@ -210,9 +211,26 @@ def prepare(
     ``sources``: the files or folders the recordings are read from; their sizes and
     content hashes go into the manifest and the fingerprint. With no sources the
     recordings themselves are hashed (they are materialised for that). ``source_kind``
-    and ``source_options`` (the reader and its options) enter the fingerprint too.
+    and ``source_options`` (the reader and its options) enter the fingerprint too. One build
+    at a time per cache folder: a second one fails with ``FolderLocked`` (``folder_lock``).
     """
     out = Path(out)
+    with folder_lock(out, "cache build"):
+        return _prepare(recordings, out, scenes, lanes, sources, source_kind, source_options,
+                        force, progress)  # fmt: skip
+
+
+def _prepare(
+    recordings: RecordingsOrLoader,
+    out: Path,
+    scenes: ScenesConfig,
+    lanes: LanesConfig,
+    sources: Sequence[str | Path],
+    source_kind: str,
+    source_options: Mapping[str, Any] | None,
+    force: bool,
+    progress: bool,
+) -> PrepareResult:
     described = _describe_sources(sources, progress)
     if not sources:
         materialised = list(recordings() if callable(recordings) else recordings)

@@ -69,12 +69,10 @@ def split_limits(max_id: int, scenes: ScenesConfig) -> tuple[int, int]:
             "scenes.split_train, scenes.split_val: expected 0 <= split_train <= split_val <= 1, "
             f"got {scenes.split_train} and {scenes.split_val}"
         )
-    if scenes.deo_compat:
-        one = np.float32(max_id)
-        products = (np.float32(scenes.split_train) * one, np.float32(scenes.split_val) * one)
-    else:
-        products = (scenes.split_train * max_id, scenes.split_val * max_id)
-    train, val = (int(matlab_round(p)) for p in products)
+    dtype = np.float32 if scenes.deo_compat else np.float64
+    shares = np.array([scenes.split_train, scenes.split_val], dtype=dtype)
+    products = np.multiply(shares, np.array(max_id, dtype=dtype), dtype=dtype)
+    train, val = (int(v) for v in matlab_round(products))
     return train, val
 
 

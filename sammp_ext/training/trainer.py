@@ -13,6 +13,7 @@ and learning-rate schedule.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
@@ -28,6 +29,7 @@ from tqdm import tqdm
 from sammp_ext.config import Config, write_config
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, collate_scenes
 from sammp_ext.errors import ConfigError, DataError, SammpError
+from sammp_ext.io import folder_lock
 from sammp_ext.models import model_for
 from sammp_ext.training.checkpoint import (
     BEST,
@@ -453,12 +455,14 @@ def train(
     if config.train.threads > 0:
         # Small models on a loaded CPU: spinning thread pools can cost 10x (see docs/training.md)
         torch.set_num_threads(config.train.threads)
-    with distributed(config.train.device) as ctx:
-        # Rank 0 reads the run folder and the init checkpoint; the others get what it found
-        # (or its error), so that only node 0 needs them.
+    with distributed(config.train.device) as ctx, contextlib.ExitStack() as held:
+        # Rank 0 locks the run folder for the whole run (one writer at a time), reads it and
+        # the init checkpoint; the others get what it found (or its error), so that only
+        # node 0 needs them.
         found: tuple[_Start, SammpError | None] = (_Start(), None)
         if ctx.is_main:
             try:
+                held.enter_context(folder_lock(run_dir, "training run"))
                 found = (_find_start(run_dir, config, resume), None)
             except SammpError as exc:
                 found = (_Start(), exc)
