@@ -6,6 +6,7 @@ import dataclasses
 import gc
 import hashlib
 import json
+import os
 import subprocess
 import weakref
 from pathlib import Path
@@ -358,3 +359,30 @@ def test_the_scene_frame_does_not_rebuild_the_cache(tmp_path: Path, source: Path
     assert calls == 0 and again.skipped
     _, calls = build(out, source, dataclasses.replace(SCENES, history=SCENES.history - 1))
     assert calls == 1  # a cache-time key does
+
+
+def test_a_killed_builds_folder_goes_even_when_the_cache_is_up_to_date(
+    tmp_path: Path, source: Path
+) -> None:
+    out = tmp_path / "cache"
+    build(out, source)
+    stale = tmp_path / f".cache.building-{os.getpid()}-killed"  # a live pid: the lock decides
+    stale.mkdir()
+    again, calls = build(out, source)
+    assert again.skipped and calls == 0
+    assert _listing(tmp_path) == ["cache", "raw"]
+
+
+def test_a_cache_inside_its_raw_folder_is_not_its_own_input(tmp_path: Path, source: Path) -> None:
+    out = source.parent / "cache"  # raw/cache
+    calls = []
+
+    def loader():
+        calls.append(1)
+        return iter(recordings())
+
+    for _ in range(2):
+        result = prepare(loader, out, SCENES, LANES, sources=[source.parent], progress=False)
+    assert result.skipped and len(calls) == 1
+    names = [s["name"] for s in read_manifest(out)["sources"]]
+    assert names == ["raw/tracks.txt"]

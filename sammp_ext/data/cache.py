@@ -216,7 +216,6 @@ class CacheBuild:
     def __init__(self, out: Path) -> None:
         self.out = Path(out)
         self.out.parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_builds(self.out)
         self.tmp = (
             self.out.parent / f".{self.out.name}{_BUILDING}{os.getpid()}-{secrets.token_hex(4)}"
         )
@@ -311,13 +310,8 @@ def _replace_dir(new: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _remove_stale_builds(out: Path) -> None:
-    """Remove hidden build folders of ``out`` left by processes that no longer run."""
+def remove_stale_builds(out: Path) -> None:
+    """Remove the hidden build folders of ``out`` left by killed builds. Call it holding
+    ``out``'s lock (``prepare`` does): no other build of ``out`` runs then."""
     for path in out.parent.glob(f".{out.name}{_BUILDING}*"):
-        pid_text = path.name.rsplit(_BUILDING, 1)[1].split("-", 1)[0]
-        try:
-            os.kill(int(pid_text), 0)
-        except (ValueError, ProcessLookupError):
-            shutil.rmtree(path, ignore_errors=True)
-        except PermissionError:
-            continue
+        shutil.rmtree(path, ignore_errors=True)

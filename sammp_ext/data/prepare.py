@@ -39,6 +39,7 @@ from sammp_ext.data.cache import (
     CacheBuild,
     file_digest,
     read_manifest,
+    remove_stale_builds,
 )
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, build_scenes
 from sammp_ext.data.schema import Recording
@@ -79,9 +80,14 @@ class PrepareResult:
         return "\n".join(lines)
 
 
-def source_files(sources: Sequence[str | Path]) -> list[tuple[Path, str]]:
+def source_files(
+    sources: Sequence[str | Path], exclude: str | Path | None = None
+) -> list[tuple[Path, str]]:
     """Every file of ``sources`` (files, or folders searched recursively, hidden entries
-    skipped) with its name relative to the source it came from, sorted."""
+    skipped) with its name relative to the source it came from, sorted. Files under
+    ``exclude`` (the cache being built, when it lies inside a source folder) are left out:
+    the output is no input."""
+    skip = Path(exclude).resolve() if exclude is not None else None
     files: list[tuple[Path, str]] = []
     for source in map(Path, sources):
         if source.is_file():
@@ -89,6 +95,8 @@ def source_files(sources: Sequence[str | Path]) -> list[tuple[Path, str]]:
         elif source.is_dir():
             for path in sorted(source.rglob("*")):
                 rel = path.relative_to(source)
+                if skip is not None and path.resolve().is_relative_to(skip):
+                    continue
                 if path.is_file() and not any(p.startswith(".") for p in rel.parts):
                     files.append((path, f"{source.name}/{rel.as_posix()}"))
         else:
@@ -96,8 +104,10 @@ def source_files(sources: Sequence[str | Path]) -> list[tuple[Path, str]]:
     return files
 
 
-def _describe_sources(sources: Sequence[str | Path], progress: bool) -> list[dict[str, Any]]:
-    files = source_files(sources)
+def _describe_sources(
+    sources: Sequence[str | Path], out: Path, progress: bool
+) -> list[dict[str, Any]]:
+    files = source_files(sources, exclude=out)
     described = []
     for path, name in tqdm(files, desc="hashing sources", unit="file", disable=not progress):
         described.append(
@@ -231,7 +241,8 @@ def _prepare(
     force: bool,
     progress: bool,
 ) -> PrepareResult:
-    described = _describe_sources(sources, progress)
+    remove_stale_builds(out)  # under the lock: whatever build folder is left, its job is dead
+    described = _describe_sources(sources, out, progress)
     if not sources:
         materialised = list(recordings() if callable(recordings) else recordings)
         recordings = materialised
