@@ -13,6 +13,30 @@ from pathlib import Path
 
 from sammp_ext.errors import SammpError
 
+
+def _number(kind: type, rule: str, holds: Callable[[float], bool]) -> Callable[[str], float]:
+    """An argparse ``type``: ``kind`` of the text, which must satisfy ``rule`` (argparse then
+    exits with 2 naming the option, the value and the rule)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {kind.__name__} {rule}, got {text!r}"
+            ) from None
+        if not holds(value) or value != value:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__} {rule}, got {text!r}")
+        return value
+
+    parse.__name__ = f"{kind.__name__} {rule}"
+    return parse
+
+
+COUNT = _number(int, ">= 1", lambda v: v >= 1)
+INDEX = _number(int, ">= 0", lambda v: v >= 0)
+POSITIVE = _number(float, "> 0", lambda v: 0 < v < float("inf"))
+
 Handler = Callable[[argparse.Namespace], int]
 
 
@@ -161,7 +185,7 @@ def _train(args: argparse.Namespace) -> int:
 def _add_threads_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--threads",
-        type=int,
+        type=INDEX,
         default=0,
         help="torch CPU threads (0 = torch's default; 1 on a shared or small machine)",
     )
@@ -329,8 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="simulate a built-in SUMO scenario")
     p.add_argument("--scenario", choices=["ngsim-like", "merge", "curve", "us101"], default=None)
-    p.add_argument("--seconds", type=float, default=None, help="simulated seconds recorded")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seconds", type=POSITIVE, default=None, help="simulated seconds recorded")
+    p.add_argument("--seed", type=INDEX, default=None)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
@@ -342,19 +366,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", choices=["ngsim-like", "merge", "curve", "us101"], default=None)
     p.add_argument("--real", type=Path, required=True, help="real data: a cache or raw source")
     p.add_argument("--real-source", choices=["ngsim", "deo-mat", "sumo", "tracks"], default=None)
-    p.add_argument("--real-hz", type=float, default=None, help="frame rate of a tracks file")
+    p.add_argument("--real-hz", type=POSITIVE, default=None, help="frame rate of a tracks file")
     p.add_argument("--real-units", choices=["m", "ft"], default=None)
-    p.add_argument("--trials", type=int, required=True, help="completed trials wanted (>= 1)")
+    p.add_argument("--trials", type=COUNT, required=True, help="completed trials wanted (>= 1)")
     p.add_argument("--out", type=Path, required=True, help="calibrated config file (.toml)")
     p.add_argument(
-        "--thin", type=int, default=1, help="keep 1 simulated vehicle in K (as the real sample)"
+        "--thin", type=COUNT, default=1, help="keep 1 simulated vehicle in K (as the real sample)"
     )
-    p.add_argument("--seconds", type=float, default=None, help="simulated seconds per trial")
+    p.add_argument("--seconds", type=POSITIVE, default=None, help="simulated seconds per trial")
     p.add_argument(
-        "--repeats", type=int, default=1, help="seeds simulated per trial, statistics pooled"
+        "--repeats", type=COUNT, default=1, help="seeds simulated per trial, statistics pooled"
     )
-    p.add_argument("--jobs", type=int, default=1, help="trials at a time")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampler and the thinning")
+    p.add_argument("--jobs", type=COUNT, default=1, help="trials at a time")
+    p.add_argument("--seed", type=INDEX, default=0, help="seed of the sampler and the thinning")
     p.add_argument(
         "--warm-start",
         type=Path,
@@ -371,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="cache folder")
     p.add_argument("--lanes-dir", type=Path, default=None, help="NGSIM CAD lane files folder")
     p.add_argument(
-        "--hz", type=float, default=None, help="tracks: frame rate of the file [Hz] (data.hz)"
+        "--hz", type=POSITIVE, default=None, help="tracks: frame rate of the file [Hz] (data.hz)"
     )
     p.add_argument(
         "--units", choices=["m", "ft"], default=None, help="tracks: units of the file (data.units)"
@@ -389,11 +413,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--against", type=Path, default=None, help="a second dataset to compare to")
     p.add_argument("--source", choices=sources, default=None, help="reader of DATA (data.source)")
     p.add_argument("--against-source", choices=sources, default=None, help="default: --source")
-    p.add_argument("--hz", type=float, default=None, help="tracks: frame rate [Hz] (data.hz)")
+    p.add_argument("--hz", type=POSITIVE, default=None, help="tracks: frame rate [Hz] (data.hz)")
     p.add_argument("--units", choices=["m", "ft"], default=None, help="tracks: units (data.units)")
-    p.add_argument("--thin", type=int, default=1, help="keep one vehicle of DATA in THIN")
-    p.add_argument("--against-thin", type=int, default=1, help="keep one of OTHER in THIN")
-    p.add_argument("--seed", type=int, default=0, help="seed of the thinning")
+    p.add_argument("--thin", type=COUNT, default=1, help="keep one vehicle of DATA in THIN")
+    p.add_argument("--against-thin", type=COUNT, default=1, help="keep one of OTHER in THIN")
+    p.add_argument("--seed", type=INDEX, default=0, help="seed of the thinning")
     p.add_argument("--lanes", choices=["auto", "data", "bands"], default="auto", help="lane ids")
     p.add_argument(
         "--band-origin",
@@ -434,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         help="agents scored (default ego); repeat for both tables from one pass",
     )
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=COUNT, default=256)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda ...")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument(
@@ -449,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="LEVEL",
         help="bootstrap interval over test scenes of every figure (--ci: 95 %%; --ci 0.9 ...)",
     )
-    p.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples (--ci)")
+    p.add_argument("--resamples", type=COUNT, default=1000, help="bootstrap resamples (--ci)")
     _add_threads_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_evaluate)
@@ -459,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument("--out", type=Path, required=True, help="output .parquet file")
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=COUNT, default=256)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda ...")
     _add_threads_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -470,9 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", type=Path, help="run folder(s); several for curves")
     p.add_argument("--data", type=Path, default=None, help="scene cache (not for curves)")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
-    p.add_argument("--scene", type=int, default=0, help="position of the scene in the split")
-    p.add_argument("--vehicle", type=int, default=None, help="vehicle id (default: the ego)")
-    p.add_argument("--steps", type=int, nargs="*", default=None, help="forecast steps shown")
+    p.add_argument("--scene", type=INDEX, default=0, help="position of the scene in the split")
+    p.add_argument("--vehicle", type=INDEX, default=None, help="vehicle id (default: the ego)")
+    p.add_argument("--steps", type=COUNT, nargs="*", default=None, help="forecast steps shown")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="output .png")
     p.set_defaults(handler=_plot)
@@ -481,17 +505,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", type=Path, help="run folder or checkpoint file")
     p.add_argument("--tracks", type=Path, required=True, help="tracks file (CSV or parquet)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet")
-    p.add_argument("--hz", type=float, default=10.0, help="frame rate of the tracks file")
+    p.add_argument("--hz", type=POSITIVE, default=10.0, help="frame rate of the tracks file")
     p.add_argument("--units", choices=["m", "ft"], default="m")
-    p.add_argument("--t0", type=int, default=None, help="current frame (default: the last)")
-    p.add_argument("--ego", type=int, default=None, help="vehicle id centring the scene")
+    p.add_argument("--t0", type=INDEX, default=None, help="current frame (default: the last)")
+    p.add_argument("--ego", type=INDEX, default=None, help="vehicle id centring the scene")
     p.add_argument("--recording", default=None, help="recording to use if several")
     p.add_argument("--device", default="cpu")
     p.set_defaults(handler=_predict)
 
     p = sub.add_parser("ablate", help="train and evaluate every variant x seed of an ablation")
     p.add_argument("file", type=Path, help="e.g. configs/ablations/heads.toml (docs/ablations.md)")
-    p.add_argument("--jobs", type=int, default=1, help="runs at a time, each in its own process")
+    p.add_argument("--jobs", type=COUNT, default=1, help="runs at a time, each in its own process")
     p.add_argument("--out", type=Path, default=None, help="default runs/ablations/NAME")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -502,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulation-to-real experiment: sim, real, sim + fine-tune, seeds, intervals",
     )
     p.add_argument("file", type=Path, help="e.g. configs/results/real_us101.toml")
-    p.add_argument("--jobs", type=int, default=2, help="runs trained at a time")
+    p.add_argument("--jobs", type=COUNT, default=2, help="runs trained at a time")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(handler=_transfer)
 
@@ -514,7 +538,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
     p.add_argument(
-        "--jobs", type=int, default=2, help="models trained at a time, each in its own process"
+        "--jobs", type=COUNT, default=2, help="models trained at a time, each in its own process"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_config_args(p)

@@ -265,6 +265,14 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     name: str = "run"
 
+    def __post_init__(self) -> None:
+        parts = Path(self.name).parts
+        if not self.name or Path(self.name).is_absolute() or ".." in parts or "\0" in self.name:
+            raise ConfigError(
+                f"name: expected a relative folder path inside train.out (no '..', not "
+                f"absolute), got {self.name!r}"
+            )
+
     def replace(self, **overrides: Any) -> Config:
         """A copy with ``section.key`` overrides applied and checked, e.g.
         ``config.replace(**{"model.heads": 4})``."""
@@ -459,13 +467,23 @@ def to_dict(config: Config) -> dict[str, Any]:
     return out
 
 
+_TOML_ESCAPES = {
+    "\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r",
+}  # fmt: skip
+
+
+def _escape_control(char: str) -> str:
+    """A character as a TOML basic string holds it: control characters escaped."""
+    return f"\\u{ord(char):04X}" if ord(char) < 0x20 or ord(char) == 0x7F else char
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int | float):
         return repr(value)
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return '"' + "".join(_TOML_ESCAPES.get(c) or _escape_control(c) for c in value) + '"'
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {value!r} as TOML")

@@ -192,6 +192,8 @@ def evaluate(
         name = path.name if path.is_dir() else path.stem
         models[name] = load_model(path, map_location=torch_device)
     dataset = SceneDataset(cache, split)
+    if len(dataset) == 0:
+        raise SammpError(f"{cache}: the {split} split holds no scenes; nothing to evaluate")
     # Each lane model sees the lane windows it was trained on (its own [lanes] section).
     lane_sets = {
         name: SceneDataset(cache, split, lanes=True, lanes_config=cfg.lanes)

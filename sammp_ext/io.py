@@ -38,6 +38,17 @@ def up_to_date(output: Path, *sources: Path) -> bool:
     return output.is_file() and all(output.stat().st_mtime >= s.stat().st_mtime for s in sources)
 
 
+def check_folder_path(folder: str | Path, what: str) -> Path:
+    """``folder`` as a ``Path`` if it is, or can become, a folder: neither it nor a parent is
+    an existing file; else ``SammpError`` naming it and ``what`` it should be."""
+    folder = Path(folder)
+    for path in (folder, *folder.parents):
+        if path.exists() and not path.is_dir():
+            where = "is a file" if path == folder else f"lies under the file {path}"
+            raise SammpError(f"{folder}: {where}; expected {what} (a folder)")
+    return folder
+
+
 def lock_path(folder: str | Path) -> Path:
     """The lock file of ``folder``: the hidden ``.NAME.lock`` beside it (outside the folder,
     so that a job may replace the folder whole)."""

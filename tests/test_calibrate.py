@@ -205,9 +205,9 @@ def test_sumo_failing_on_every_trial_is_a_clear_error(
 @pytest.mark.parametrize(
     ("argv", "match"),
     [
-        (["--trials", "0"], "trials must be an integer >= 1"),
+        (["--trials", "0"], "--trials: expected int >= 1"),
         (["--trials", "1", "--real", "missing.csv"], "missing.csv"),
-        (["--trials", "1", "--thin", "0"], "thin must be"),
+        (["--trials", "1", "--thin", "0"], "--thin: expected int >= 1"),
     ],
 )
 def test_bad_input_is_exit_code_2(
@@ -220,7 +220,11 @@ def test_bad_input_is_exit_code_2(
     real = str(tmp_path / "missing.csv") if "missing.csv" in argv else str(tracks)
     argv = [a for a in argv if a not in ("--real", "missing.csv")]
     args = ["calibrate", "--scenario", "us101", "--real", real, "--real-source", "tracks"]
-    assert main([*args, "--out", str(tmp_path / "c.toml"), "--quiet", *argv]) == 2
+    try:
+        code = main([*args, "--out", str(tmp_path / "c.toml"), "--quiet", *argv])
+    except SystemExit as exc:  # argparse's own checks (numbers out of range)
+        code = exc.code
+    assert code == 2
     assert match in capsys.readouterr().err
     assert not (tmp_path / "c.toml").exists()
 

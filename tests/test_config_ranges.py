@@ -79,3 +79,25 @@ def test_docs_config_md_states_every_rule() -> None:
     for section, keys in RULES.items():
         for key, rule in keys.items():
             assert f"| `{key}` |" in text and f"| {rule.text} |" in text, f"{section}.{key}"
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["evaluate", "--data", "x", "--baseline", "cv", "--batch-size", "0"],
+         "--batch-size: expected int >= 1, got '0'"),
+        (["ablate", "x.toml", "--jobs", "-1"], "--jobs: expected int >= 1, got '-1'"),
+        (["prepare", "--source", "tracks", "--raw", "x", "--hz", "-10"],
+         "--hz: expected float > 0, got '-10'"),
+        (["simulate", "--out", "x", "--seconds", "nan"],
+         "--seconds: expected float > 0, got 'nan'"),
+    ],
+)  # fmt: skip
+def test_cli_numbers_are_checked_before_anything_runs(
+    args: list[str], said: str, tmp_path: Path
+) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "sammp_ext", *args], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert result.returncode == 2 and said in result.stderr
+    assert not any(tmp_path.iterdir())

@@ -203,6 +203,18 @@ def test_csv_export_split_by_location_and_period(tmp_path: Path, shared_data: Pa
     assert set(recordings[2].tracks["lane_id"].to_pylist()) == {3}
 
 
+def test_csv_export_with_a_utf8_byte_order_mark(tmp_path: Path, shared_data: Path) -> None:
+    """Spreadsheets save CSV with a BOM; the export must still be read as one."""
+    tokens = sample_tokens(shared_data)
+    lines = [CSV_HEADER] + [",".join([*r[:14], *[""] * 6, *r[14:], "i-80"]) for r in tokens]
+    plain = write_lines(tmp_path / "plain.csv", lines)
+    marked = tmp_path / "marked.csv"
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    (want,) = read_ngsim(plain, progress=False)
+    (got,) = read_ngsim(marked, progress=False)
+    assert got.name == want.name and got.tracks.equals(want.tracks)
+
+
 def test_csv_export_with_no_highway_rows(tmp_path: Path) -> None:
     path = write_lines(
         tmp_path / "export.csv",

@@ -334,9 +334,13 @@ def test_cli_bad_input_exit_2(
 ) -> None:
     tracks_csv(tmp_path / "small.csv", vehicles=2)
     (tmp_path / "empty.csv").write_text("frame,vehicle_id,x,y\n")
-    assert main([a.format(tmp=tmp_path) for a in argv]) == 2
+    try:
+        code = main([a.format(tmp=tmp_path) for a in argv])
+    except SystemExit as exc:  # argparse's own checks (numbers out of range)
+        code = exc.code
+    assert code == 2
     err = capsys.readouterr().err
-    assert err.startswith("sammp-ext stats: error: ")
+    assert "sammp-ext stats: error: " in err
     assert expected.format(tmp=tmp_path) in err
 
 

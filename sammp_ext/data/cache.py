@@ -16,6 +16,7 @@ never leaves a partial cache behind and keeps the previous one until the last mo
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -127,13 +128,47 @@ def read_manifest(cache_dir: str | Path) -> dict[str, Any]:
             f"{cache_dir}: cache schema version {version!r}, but this sammp-ext reads version "
             f"{SCHEMA_VERSION}; {_rebuild_hint(cache_dir)}"
         )
+    _check_manifest(manifest, path, cache_dir)
     return manifest
+
+
+_MANIFEST_KEYS = {
+    "fingerprint": str, "protocol": dict, "sources": list, "recordings": list, "counts": dict,
+}  # fmt: skip
+
+
+def _check_manifest(manifest: dict[str, Any], path: Path, cache_dir: Path) -> None:
+    """The keys readers rely on, with their types; the protocol's keys known to this
+    version (``ScenesConfig``, ``LanesConfig``)."""
+    from sammp_ext.config import LanesConfig, ScenesConfig
+
+    def fail(what: str) -> CacheError:
+        return CacheError(f"{path}: {what}; {_rebuild_hint(cache_dir)}")
+
+    for key, kind in _MANIFEST_KEYS.items():
+        if not isinstance(manifest.get(key), kind):
+            raise fail(f"key {key!r} missing or not a {kind.__name__}")
+    for section, cls in (("scenes", ScenesConfig), ("lanes", LanesConfig)):
+        values = manifest["protocol"].get(section)
+        if not isinstance(values, dict):
+            raise fail(f"key 'protocol.{section}' missing or not a dict")
+        unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise fail(f"protocol.{section} has key {unknown[0]!r}, unknown to this version")
+    for i, recording in enumerate(manifest["recordings"]):
+        if not isinstance(recording, dict) or not {"name", "step"} <= set(recording):
+            raise fail(f"recordings[{i}]: expected a dict with 'name' and 'step'")
 
 
 def _read(path: Path, schema: pa.Schema, cache_dir: Path) -> pa.Table:
     if not path.is_file():
         raise CacheError(f"{path}: missing from the cache; {_rebuild_hint(cache_dir)}")
-    table = pq.read_table(path)
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise CacheError(
+            f"{path}: unreadable parquet file ({exc}); {_rebuild_hint(cache_dir)}"
+        ) from exc
     if not table.schema.equals(schema):
         got = ", ".join(f"{f.name}: {f.type}" for f in table.schema)
         expected = ", ".join(f"{f.name}: {f.type}" for f in schema)

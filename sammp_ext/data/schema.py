@@ -105,8 +105,9 @@ def make_tracks_table(
     """Build a canonical, validated, sorted tracks table from column arrays (metres).
 
     Validation, each failure a ``DataError`` naming ``source`` and the row:
-    non-finite positions, and two rows for the same (recording, vehicle, frame) with
-    different values. Exact duplicate rows are dropped. Unsorted rows are sorted by
+    non-finite positions, a negative vehicle id (the train / val / test split is by id,
+    from 0 up), and two rows for the same (recording, vehicle, frame) with different values.
+    Exact duplicate rows are dropped. Unsorted rows are sorted by
     (recording, vehicle_id, frame). ``row_numbers`` are the rows' numbers in the
     source file (1-based, for messages); by default their positions.
     ``lane_id`` may be a masked array or contain negative values for "unknown".
@@ -122,6 +123,12 @@ def make_tracks_table(
     frame = np.asarray(frame, dtype=np.int64)
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
+    if (vehicle_id < 0).any():
+        i = int(np.flatnonzero(vehicle_id < 0)[0])
+        raise DataError(
+            f"{source}: row {int(row_numbers[i])}: column 'vehicle_id' is {int(vehicle_id[i])}, "
+            "expected an id >= 0 (the splits are by id)"
+        )
     for name, col in (("x", x), ("y", y)):
         bad = ~np.isfinite(col)
         if bad.any():

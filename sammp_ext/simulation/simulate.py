@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from sammp_ext.config import SimulationConfig, atomic_write_text
 from sammp_ext.errors import ConfigError
+from sammp_ext.io import check_folder_path
 from sammp_ext.simulation.binaries import sumo_version
 from sammp_ext.simulation.demand import ROUTES_FILE, VEHICLE_TYPES, write_routes
 from sammp_ext.simulation.network import NET_FILE, build_network
@@ -192,7 +193,7 @@ def simulate(config: SimulationConfig, out: Path, *, progress: bool = True) -> S
     included) gives the same ``fcd.parquet`` files.
     """
     check_config(config)
-    out = Path(out)
+    out = check_folder_path(out, "the simulation's output folder")
     out.mkdir(parents=True, exist_ok=True)
     (out / INFO_FILE).unlink(missing_ok=True)  # a folder without it is not a finished run
     if not is_set(config):

@@ -29,7 +29,7 @@ from tqdm import tqdm
 from sammp_ext.config import Config, write_config
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, collate_scenes
 from sammp_ext.errors import ConfigError, DataError, SammpError
-from sammp_ext.io import folder_lock
+from sammp_ext.io import check_folder_path, folder_lock
 from sammp_ext.models import model_for
 from sammp_ext.training.checkpoint import (
     BEST,
@@ -447,7 +447,9 @@ def train(
     missing or unreadable.
     """
     cache = Path(data) if data is not None else Path(config.data.cache)
-    run_dir = Path(out) if out is not None else Path(config.train.out) / config.name
+    run_dir = check_folder_path(
+        Path(out) if out is not None else Path(config.train.out) / config.name, "a run folder"
+    )
     overrides: dict[str, str] = {"data.cache": str(cache)}
     if init is not None:
         overrides["train.init"] = str(init)

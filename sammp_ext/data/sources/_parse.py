@@ -44,6 +44,9 @@ def first_uncastable(strings: pa.Array, to: pa.DataType) -> int:
     return lo
 
 
+UTF8_BOM = b"\xef\xbb\xbf"
+
+
 def sniff(path: Path, *, expected: str) -> bytes:
     """The first bytes of ``path``; ``DataError`` when it is empty or binary (a PNG, a zip ...)."""
     with open(path, "rb") as f:

@@ -27,6 +27,7 @@ from lanes.ngsim_cad import read_centerlines
 from lanes.transform import RigidTransform, fit_rigid_transform
 from sammp_ext.data.schema import FEET_TO_METRES, Recording, make_tracks_table
 from sammp_ext.data.sources._parse import (
+    UTF8_BOM,
     check_numbers,
     csv_header,
     match_columns,
@@ -207,7 +208,7 @@ def _files(path: Path) -> list[Path]:
 
 def _read_file(path: Path, road: str | None, progress: bool) -> list[_Rows]:
     head = sniff(path, expected=f"{_RAW_HINT}, or {_CSV_HINT}")
-    if _CSV_HEADER.match(head):
+    if _CSV_HEADER.match(head.removeprefix(UTF8_BOM)):  # a byte-order mark is no column
         return _read_csv_export(path)
     values, rows = read_whitespace_rows(
         path, RAW_COLUMNS, [RAW_COLUMNS.index(c) for c in _USED], hint=_RAW_HINT, progress=progress
@@ -349,7 +350,8 @@ def _cad_file(part: _Rows, lanes_dir: Path) -> Path:
         )
     cad = lanes_dir / _CAD_FILES[part.road]
     if not cad.is_file():
-        raise DataError(f"{cad}: no such file; expected NGSIM's CAD centerlines of {part.road}")
+        found = "is a folder" if cad.is_dir() else "no such file"
+        raise DataError(f"{cad}: {found}; expected NGSIM's CAD centerlines of {part.road}")
     return cad
 
 

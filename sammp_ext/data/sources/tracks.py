@@ -40,6 +40,8 @@ def read_tracks(
         raise DataError(f"{path}: units {units!r}, expected one of {sorted(UNITS)}")
     if not (isinstance(hz, int | float) and math.isfinite(hz) and hz > 0):
         raise DataError(f"{path}: hz {hz!r}, expected a frame rate > 0")
+    if path.is_dir():
+        raise DataError(f"{path}: is a folder; expected one file: {_EXPECTED}")
     if not path.is_file():
         raise DataError(f"{path}: no such file; expected {_EXPECTED}")
     table = _read(path)
