@@ -114,8 +114,15 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _prepare(args: argparse.Namespace) -> int:
+    from sammp_ext.data.cache import verify_files
     from sammp_ext.data.prepare import prepare_from_config
 
+    if args.verify:
+        if args.out is None:
+            raise SammpError("prepare --verify: give the cache to check with --out")
+        verify_files(args.out, checksums=True)
+        print(f"{args.out}: every file matches its size and checksum in the manifest")
+        return 0
     config = _config_from_args(
         args,
         **{
@@ -401,6 +408,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--units", choices=["m", "ft"], default=None, help="tracks: units of the file (data.units)"
     )
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    p.add_argument(
+        "--verify", action="store_true", help="only check --out's files against the manifest"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
     p.set_defaults(handler=_prepare)

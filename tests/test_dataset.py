@@ -15,7 +15,7 @@ from synthetic_tracks import driving, lane_x
 from torch.utils.data import DataLoader
 
 from sammp_ext.config import LanesConfig, ScenesConfig
-from sammp_ext.data.cache import SCENES_SCHEMA, read_scenes
+from sammp_ext.data.cache import SCENES_SCHEMA, describe_files, read_scenes
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, collate_scenes
 from sammp_ext.data.prepare import prepare
 from sammp_ext.data.schema import Recording
@@ -226,6 +226,12 @@ def test_errors(cache: Path, tmp_path: Path) -> None:
     ids = pa.array([[999_999]] * table.num_rows, field.type)
     table = table.set_column(table.schema.get_field_index(field.name), field, ids)
     pq.write_table(table, broken / "train" / "scenes.parquet")
+    with pytest.raises(CacheError, match=r"train/scenes.parquet: \d+ bytes, the manifest records"):
+        SceneDataset(broken, "train")
+    # the same edit with a manifest that records it: the scenes' own consistency check
+    manifest = json.loads((broken / "manifest.json").read_text())
+    manifest["files"] = describe_files(broken)
+    (broken / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(CacheError, match="vehicle 999999 of recording 'a', which has no track"):
         SceneDataset(broken, "train")
     manifest = json.loads((broken / "manifest.json").read_text())

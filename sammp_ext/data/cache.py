@@ -318,16 +318,55 @@ class CacheBuild:
         for writer in (self._tracks, *self._scenes.values()):
             writer.close()
 
-    def commit(self, manifest: Mapping[str, Any]) -> None:
-        """Finish the files, write the manifest last, and rename the folder over ``out``."""
+    def commit(self, manifest: Mapping[str, Any]) -> dict[str, Any]:
+        """Finish the files, write the manifest last (with ``files``: each data file's size
+        and sha256), rename the folder over ``out``; return the manifest written."""
         self._close_writers()
         pq.write_table(
             pa.Table.from_pylist(self._lanes, schema=LANES_SCHEMA),
             self.tmp / LANES_FILE,
             compression="zstd",
         )
+        manifest = {**manifest, "files": describe_files(self.tmp)}
         (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         _replace_dir(self.tmp, self.out)
+        return manifest
+
+
+def describe_files(cache_dir: Path) -> dict[str, dict[str, Any]]:
+    """Every data file of a cache (the manifest aside): its size and sha256, by path
+    relative to the cache."""
+    return {
+        p.relative_to(cache_dir).as_posix(): {"bytes": p.stat().st_size, "sha256": file_digest(p)}
+        for p in sorted(cache_dir.rglob("*"))
+        if p.is_file() and p.name != MANIFEST
+    }
+
+
+def verify_files(cache_dir: str | Path, *, checksums: bool = False) -> None:
+    """``CacheError`` naming the first data file of the cache that is missing, of another
+    size than its manifest records, or (with ``checksums``) of another content. Sizes are a
+    cheap check that every reader makes on opening; checksums read every byte."""
+    cache_dir = Path(cache_dir)
+    manifest = read_manifest(cache_dir)
+    files = manifest.get("files")
+    if files is None:  # a cache from before the manifest listed its files
+        return
+    for name, expected in files.items():
+        path = cache_dir / name
+        if not path.is_file():
+            raise CacheError(f"{path}: missing from the cache; {_rebuild_hint(cache_dir)}")
+        size = path.stat().st_size
+        if size != expected["bytes"]:
+            raise CacheError(
+                f"{path}: {size} bytes, the manifest records {expected['bytes']}: the file was "
+                f"changed or truncated; {_rebuild_hint(cache_dir)}"
+            )
+        if checksums and file_digest(path) != expected["sha256"]:
+            raise CacheError(
+                f"{path}: its content differs from the manifest's checksum (damaged or "
+                f"edited); {_rebuild_hint(cache_dir)}"
+            )
 
 
 def _replace_dir(new: Path, out: Path) -> None:

@@ -23,7 +23,13 @@ from tqdm import tqdm
 from lanes import Centerline
 from lanes.window import LaneWindows
 from sammp_ext.config import LanesConfig, ScenesConfig
-from sammp_ext.data.cache import read_lanes, read_manifest, read_scenes, read_tracks
+from sammp_ext.data.cache import (
+    read_lanes,
+    read_manifest,
+    read_scenes,
+    read_tracks,
+    verify_files,
+)
 from sammp_ext.data.scenes import TrackIndex, csr_expand, window_steps
 from sammp_ext.errors import CacheError
 
@@ -128,6 +134,7 @@ class SceneDataset(Dataset[SceneBatch]):
         self.cache_dir = Path(cache_dir)
         self.split = split
         self.manifest = read_manifest(self.cache_dir)
+        verify_files(self.cache_dir)  # sizes: a truncated or replaced file fails here, named
         protocol = self.manifest["protocol"]
         self.scenes_config = ScenesConfig(**protocol["scenes"])
         self.lanes_config = lanes_config or LanesConfig(**protocol["lanes"])

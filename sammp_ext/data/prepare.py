@@ -40,6 +40,7 @@ from sammp_ext.data.cache import (
     file_digest,
     read_manifest,
     remove_stale_builds,
+    verify_files,
 )
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, build_scenes
 from sammp_ext.data.schema import Recording
@@ -183,14 +184,18 @@ class _SplitStats:
 
 
 def _up_to_date(out: Path, wanted: str) -> dict[str, Any] | None:
-    """The existing manifest when ``out`` holds a complete cache with fingerprint ``wanted``."""
+    """The existing manifest when ``out`` holds a complete cache with fingerprint ``wanted``
+    whose files are all there with the sizes and checksums its manifest records."""
     if not (out / MANIFEST).is_file():
         return None
     try:
         manifest = read_manifest(out)
+        if manifest.get("fingerprint") != wanted or "files" not in manifest:
+            return None
+        verify_files(out, checksums=True)
     except CacheError:
         return None
-    return manifest if manifest.get("fingerprint") == wanted else None
+    return manifest
 
 
 def _check_out(out: Path) -> None:
@@ -310,7 +315,7 @@ def _prepare(
             "counts": dict(build.counts),
             "summary": {split: stats[split].as_dict() for split in SPLITS},
         }
-        build.commit(manifest)
+        manifest = build.commit(manifest)
     total = sum(manifest["counts"].values())
     message = (
         f"{out}: wrote {total} scenes from {len(described_recordings)} recordings "
