@@ -182,11 +182,24 @@ def _train(args: argparse.Namespace) -> int:
     init = [] if args.init is None else [("train.init", str(args.init))]
     config = load_config(args.config, [*args.overrides, *init])
     result = train(
-        config, data=args.data, out=args.out, resume=args.resume, progress=not args.quiet
+        config,
+        data=args.data,
+        out=args.out,
+        resume=args.resume,
+        allow_missing_lanes=args.allow_missing_lanes,
+        progress=not args.quiet,
     )
     if os.environ.get("RANK", "0") == "0":  # under torchrun, one summary, not one per process
         print(result.summary())
     return 0
+
+
+def _add_lanes_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--allow-missing-lanes",
+        action="store_true",
+        help="run a lane model on a cache without lanes (it then forecasts as the base model)",
+    )
 
 
 def _add_threads_arg(p: argparse.ArgumentParser) -> None:
@@ -221,6 +234,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         trajectories=args.trajectories,
         ci=args.ci,
         resamples=args.resamples,
+        allow_missing_lanes=args.allow_missing_lanes,
         progress=not (args.quiet or args.json),
     )
     groups = args.group or ["ego"]
@@ -244,6 +258,7 @@ def _track(args: argparse.Namespace) -> int:
         out=args.out,
         batch_size=args.batch_size,
         device=args.device,
+        allow_missing_lanes=args.allow_missing_lanes,
         progress=not args.quiet,
     )
     print(f"wrote {out}")
@@ -286,6 +301,7 @@ def _plot(args: argparse.Namespace) -> int:
             vehicle=args.vehicle,
             steps=args.steps,
             device=args.device,
+            allow_missing_lanes=args.allow_missing_lanes,
         )
     print(f"wrote {out}")
     return 0
@@ -441,6 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_stats)
 
     p = sub.add_parser("train", help="train a model from a config file")
+    _add_lanes_arg(p)
     p.add_argument("config", type=Path, help="TOML config, e.g. configs/tiny.toml")
     p.add_argument("--data", type=Path, default=None, help="scene cache (default: data.cache)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: train.out/NAME)")
@@ -458,6 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_train)
 
     p = sub.add_parser("evaluate", help="the paper's table for runs and the CV baseline")
+    _add_lanes_arg(p)
     p.add_argument("runs", nargs="*", type=Path, help="run folders or checkpoint files")
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
@@ -489,6 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_evaluate)
 
     p = sub.add_parser("track", help="OT trajectories of a run's forecasts -> parquet")
+    _add_lanes_arg(p)
     p.add_argument("run", type=Path, help="run folder or checkpoint file")
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
@@ -500,6 +519,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_track)
 
     p = sub.add_parser("plot", help="figures: attention, density, trajectories, curves")
+    _add_lanes_arg(p)
     p.add_argument("kind", choices=["attention", "density", "trajectories", "curves"])
     p.add_argument("runs", nargs="+", type=Path, help="run folder(s); several for curves")
     p.add_argument("--data", type=Path, default=None, help="scene cache (not for curves)")

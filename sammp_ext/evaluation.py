@@ -19,6 +19,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from sammp_ext.agreement import check_run_on_cache
 from sammp_ext.baselines import CVKalman, fit_cv_kalman
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, iter_batches
 from sammp_ext.errors import SammpError
@@ -166,6 +167,7 @@ def evaluate(
     ci: float = 0.0,
     resamples: int = 1000,
     scene_sums: bool = False,
+    allow_missing_lanes: bool = False,
     progress: bool = True,
 ) -> EvaluationResult:
     """Evaluate trained runs (folders or checkpoint files) and, when ``baseline`` is True
@@ -191,6 +193,9 @@ def evaluate(
         path = Path(run)
         name = path.name if path.is_dir() else path.stem
         models[name] = load_model(path, map_location=torch_device)
+        check_run_on_cache(
+            path, models[name][1], cache, "evaluate", allow_missing_lanes=allow_missing_lanes
+        )
     dataset = SceneDataset(cache, split)
     if len(dataset) == 0:
         raise SammpError(f"{cache}: the {split} split holds no scenes; nothing to evaluate")

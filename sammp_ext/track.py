@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 import torch
 from torch import Tensor
 
+from sammp_ext.agreement import check_run_on_cache
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, iter_batches
 from sammp_ext.training.checkpoint import load_model
 from sammp_ext.training.distributed import resolve_device
@@ -116,12 +117,15 @@ def track_split(
     batch_size: int = 256,
     max_batches: int = 0,
     device: str = "auto",
+    allow_missing_lanes: bool = False,
     progress: bool = True,
 ) -> Path:
     """Forecast a split with a trained run, track every agent, write ``out`` (parquet,
-    zstd, atomically). Returns the path."""
+    zstd, atomically). Returns the path. The run and the cache must agree
+    (``sammp_ext.agreement.check_run_on_cache``)."""
     torch_device = resolve_device(device)
     model, config = load_model(run, map_location=torch_device)
+    check_run_on_cache(run, config, cache, "track", allow_missing_lanes=allow_missing_lanes)
     dataset = SceneDataset(cache, split, lanes=config.model.lanes, lanes_config=config.lanes)
     rate_hz = dataset.scenes_config.rate_hz
     out = Path(out)

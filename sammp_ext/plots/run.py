@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from sammp_ext.agreement import check_run_on_cache
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import ConfigError, DataError
 from sammp_ext.forecaster import Forecaster
@@ -29,6 +30,7 @@ def plot_scene(
     vehicle: int | None = None,
     steps: Sequence[int] | None = None,
     device: str = "cpu",
+    allow_missing_lanes: bool = False,
 ) -> Path:
     """Figure ``kind`` (``SCENE_FIGURES``) of ``run`` on scene number ``scene`` (0-based, in
     the split's order) of ``split`` of ``cache``; ``vehicle`` a vehicle id (default: the
@@ -36,6 +38,9 @@ def plot_scene(
     if kind not in SCENE_FIGURES:
         raise ConfigError(f"plot: unknown figure {kind!r}; expected one of {SCENE_FIGURES}")
     forecaster = Forecaster.from_checkpoint(run, device=device)
+    check_run_on_cache(
+        run, forecaster.config, cache, "plot", allow_missing_lanes=allow_missing_lanes
+    )
     dataset = SceneDataset(
         cache, split, lanes=forecaster.lanes, lanes_config=forecaster.config.lanes
     )

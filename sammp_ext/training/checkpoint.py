@@ -77,6 +77,9 @@ class Checkpoint:
     elapsed_s: float  # training wall time so far, over all sessions of the run
     agent_samples: int  # real vehicles seen in training batches so far
     epoch_totals: dict[str, float]  # sums over the epoch in progress (for its metrics line)
+    # the training cache's fingerprint and protocol (sammp_ext.agreement.data_identity);
+    # None in checkpoints written before it was recorded
+    data: dict[str, Any] | None = None
     path: Path | None = None  # where it was read from
 
     @property
@@ -101,6 +104,7 @@ class Checkpoint:
             "elapsed_s": self.elapsed_s,
             "agent_samples": self.agent_samples,
             "epoch_totals": self.epoch_totals,
+            "data": self.data,
         }
 
 
@@ -168,6 +172,7 @@ def load_checkpoint(path: str | Path, *, map_location: str | torch.device = "cpu
         elapsed_s=float(raw["elapsed_s"]),
         agent_samples=int(raw["agent_samples"]),
         epoch_totals=dict(raw["epoch_totals"]),
+        data=raw.get("data"),
         path=path,
     )
 

@@ -19,6 +19,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -26,6 +27,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from sammp_ext.agreement import check_lanes, check_protocol, check_same_data, data_identity
 from sammp_ext.config import Config, write_config
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, collate_scenes
 from sammp_ext.errors import ConfigError, DataError, SammpError
@@ -173,6 +175,7 @@ class _Start:
     checkpoint: Checkpoint | None = None
     init_state: dict[str, torch.Tensor] | None = None
     init_path: str = ""
+    init_data: dict[str, Any] | None = None  # the init checkpoint's training cache
 
 
 def _init_checkpoint_path(init: str) -> Path:
@@ -186,15 +189,16 @@ def _init_checkpoint_path(init: str) -> Path:
         raise CheckpointError(f"train.init: {exc}") from exc
 
 
-def _init_weights(config: Config, run_dir: Path) -> tuple[dict[str, torch.Tensor], str]:
-    """The weights a fine-tuned run starts from, checked against its model, and their file."""
+def _init_weights(config: Config, run_dir: Path) -> _Start:
+    """The weights a fine-tuned run starts from, checked against its model, their file and
+    the data they were trained on."""
     path = _init_checkpoint_path(config.train.init)
     try:
         checkpoint = load_checkpoint(path)
     except CheckpointError as exc:
         raise CheckpointError(f"train.init: {exc}") from exc
     check_init(checkpoint, config.model, run_dir)
-    return checkpoint.model_state, str(path)
+    return _Start(init_state=checkpoint.model_state, init_path=str(path), init_data=checkpoint.data)
 
 
 def _find_start(run_dir: Path, config: Config, resume: bool) -> _Start:
@@ -216,8 +220,7 @@ def _find_start(run_dir: Path, config: Config, resume: bool) -> _Start:
             )
         return _Start(checkpoint=checkpoint)
     if init:
-        state, path = _init_weights(config, run_dir)
-        return _Start(init_state=state, init_path=path)
+        return _init_weights(config, run_dir)
     return _Start()
 
 
@@ -234,6 +237,7 @@ class _Run:
         init_state: dict[str, torch.Tensor] | None = None,
     ) -> None:
         self.config, self.ctx, self.run_dir, self.progress = config, ctx, run_dir, progress
+        self.data: dict[str, Any] | None = None  # the training cache, recorded in checkpoints
         tc = config.train
         seed_all(tc.seed)
         self.model = model_for(config).to(ctx.device)
@@ -308,6 +312,7 @@ class _Run:
             elapsed_s=self.elapsed,
             agent_samples=self.agent_samples,
             epoch_totals=vars(self.epoch_totals).copy(),
+            data=self.data,
         )
         for name in names:
             save_checkpoint(checkpoint, self.run_dir / name)
@@ -432,6 +437,7 @@ def train(
     out: Path | None = None,
     resume: bool = False,
     init: str | Path | None = None,
+    allow_missing_lanes: bool = False,
     progress: bool = True,
 ) -> TrainResult:
     """Train the model of ``config`` on the scene cache ``data`` (default ``data.cache``) into
@@ -444,7 +450,10 @@ def train(
     fresh optimiser and schedule; a run that is resumed ignores it. Raises TrainingDiverged on
     a non-finite loss, CheckpointMismatch when the checkpoint to resume or to start from
     belongs to another model (or, to resume, another config), CheckpointError when it is
-    missing or unreadable.
+    missing or unreadable, DataMismatch (``sammp_ext.agreement``) when a resumed run's cache
+    is not the one it started on, when ``init``'s model was trained on scenes of another
+    rate, history or horizon, or when a lane model gets a cache without lanes (unless
+    ``allow_missing_lanes``).
     """
     cache = Path(data) if data is not None else Path(config.data.cache)
     run_dir = check_folder_path(
@@ -477,7 +486,13 @@ def train(
         elif start.init_path:  # the checkpoint file actually used
             config = config.replace(**{"train.init": start.init_path})
         train_set, val_set = _open_datasets(cache, config)
+        manifest = train_set.manifest
+        check_lanes(config, manifest, cache, f"{run_dir}: train", allow=allow_missing_lanes)
+        if checkpoint is not None:
+            check_same_data(checkpoint.data, manifest, cache, f"{run_dir}: --resume")
+        check_protocol(start.init_data, manifest, cache, f"train.init {start.init_path}")
         run = _Run(config, ctx, run_dir, progress, len(train_set), start.init_state)
+        run.data = data_identity(manifest)
         if checkpoint is not None:
             run.restore(checkpoint)
         log = MetricsLog(
