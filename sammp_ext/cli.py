@@ -140,7 +140,11 @@ def _prepare(args: argparse.Namespace) -> int:
             f"{' and '.join(given)}: options of --source tracks only "
             f"(data.source is {config.data.source!r})"
         )
-    result = prepare_from_config(config, force=args.force, progress=not args.quiet)
+    result = prepare_from_config(
+        config, force=args.force, strict=args.strict, progress=not args.quiet
+    )
+    for warning in result.warnings:
+        print(f"sammp-ext prepare: warning: {warning}", file=sys.stderr)
     print(result.message)
     print(result.summary())
     return 0
@@ -426,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
     p.add_argument(
         "--verify", action="store_true", help="only check --out's files against the manifest"
+    )
+    p.add_argument(
+        "--strict", action="store_true", help="refuse implausible speeds and accelerations"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)

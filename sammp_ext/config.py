@@ -68,7 +68,7 @@ FINITE = Rule("finite")
 # Every numeric key's range, checked whenever a section is built (``_Checked``); a float key
 # without a rule must still be finite.
 RULES: dict[str, dict[str, Rule]] = {
-    "data": {"hz": POSITIVE},
+    "data": {"hz": POSITIVE, "max_speed_m_s": POSITIVE, "max_accel_m_s2": POSITIVE},
     "scenes": {
         "rate_hz": POSITIVE, "history": COUNT, "future": COUNT, "neighbour_range_m": POSITIVE,
         "adjacent_lanes": NON_NEGATIVE, "sample_stride": COUNT,
@@ -132,6 +132,8 @@ class DataConfig(_Checked):
     hz: float = 10.0  # frame rate of a generic tracks file [Hz]
     units: Literal["m", "ft"] = "m"  # units of a generic tracks file
     lanes_dir: str = ""  # NGSIM: folder with the CAD centerlines101.txt / centerlines80.txt
+    max_speed_m_s: float = 70.0  # prepare warns of one-second speeds above this (--strict: stop)
+    max_accel_m_s2: float = 15.0  # ... and of accelerations above this [m/s^2]
 
 
 @dataclass(frozen=True)

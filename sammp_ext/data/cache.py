@@ -276,18 +276,28 @@ class CacheBuild:
 
     def add(
         self, index: int, recording: Recording, scenes: RecordingScenes, lanes: np.ndarray
-    ) -> None:
+    ) -> list[float]:
         """Append one recording: its tracks, lanes and scenes (``lanes`` (S,): lane windows
-        per scene)."""
+        per scene). Returns the recording's origin ``[x0, y0]`` [m]: its positions are stored
+        in float32 relative to it (``recording_origin``), so that their precision does not
+        depend on where the data's frame puts its origin."""
         n = len(scenes.vehicle_id)
+        origin = recording_origin(scenes.xy)
+        local = scenes.xy - origin
+        if len(local) and np.abs(local).max() > MAX_EXTENT_M:
+            raise CacheError(
+                f"recording {recording.name!r}: positions span more than {MAX_EXTENT_M:g} m "
+                f"around their middle ({np.abs(local).max():.3g} m); expected one road "
+                "section (stored in float32, their precision would be lost)"
+            )
         self._tracks.write_table(
             pa.Table.from_arrays(
                 [
                     pa.array(np.full(n, index, dtype=np.int32)),
                     pa.array(scenes.vehicle_id),
                     pa.array(scenes.frame),
-                    pa.array(scenes.xy[:, 0].astype(np.float32)),
-                    pa.array(scenes.xy[:, 1].astype(np.float32)),
+                    pa.array(local[:, 0].astype(np.float32)),
+                    pa.array(local[:, 1].astype(np.float32)),
                     pa.array(scenes.lane.astype(np.int32)),
                 ],
                 schema=TRACKS_SCHEMA,
@@ -313,6 +323,7 @@ class CacheBuild:
             if table.num_rows:
                 self._scenes[split].write_table(table)
             self.counts[split] += table.num_rows
+        return [float(origin[0]), float(origin[1])]
 
     def _close_writers(self) -> None:
         for writer in (self._tracks, *self._scenes.values()):
@@ -331,6 +342,17 @@ class CacheBuild:
         (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         _replace_dir(self.tmp, self.out)
         return manifest
+
+
+MAX_EXTENT_M = 1e5  # float32 keeps ~8 mm at 100 km from the recording's origin
+
+
+def recording_origin(xy: np.ndarray) -> np.ndarray:
+    """``(2,)`` float64: the middle of a recording's positions ``(N, 2)``, rounded to the
+    metre (0 for none); the cache stores positions relative to it."""
+    if len(xy) == 0:
+        return np.zeros(2)
+    return np.round((xy.min(axis=0) + xy.max(axis=0)) / 2)
 
 
 def describe_files(cache_dir: Path) -> dict[str, dict[str, Any]]:

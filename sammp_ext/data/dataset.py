@@ -173,6 +173,10 @@ class SceneDataset(Dataset[SceneBatch]):
         member_vid[~is_ego] = nb_ids
         self._member_track = self._tracks_of(np.repeat(self.recording, counts), member_vid)
 
+        # positions are stored relative to each recording's origin (0 in older caches)
+        self._recording_origin = np.array(
+            [r.get("origin", [0.0, 0.0]) for r in recordings], dtype=np.float64
+        ).reshape(-1, 2)
         steps = np.array([r["step"] for r in recordings], dtype=np.int64)
         self._scene_step = steps[self.recording] if len(steps) else np.zeros(0, np.int64)
         self._window = window_steps(self.scenes_config)
@@ -254,6 +258,7 @@ class SceneDataset(Dataset[SceneBatch]):
         vehicle_id[dest] = self._track_vid[track]
         mask = flat_mask.reshape(b, v, t)
         origin = np.stack([origin.real, origin.imag], axis=1).astype(np.float64)
+        origin += self._recording_origin[self.recording[idx]]  # back to the recording frame
         batch = SceneBatch(
             hist=torch.from_numpy(hist.view(np.float32).reshape(b, v, h, 2)),
             hist_mask=torch.from_numpy(np.ascontiguousarray(mask[:, :, :h])),

@@ -42,6 +42,7 @@ from sammp_ext.data.cache import (
     remove_stale_builds,
     verify_files,
 )
+from sammp_ext.data.plausibility import DEFAULT_LIMITS, Limits, check_recording
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, build_scenes
 from sammp_ext.data.schema import Recording
 from sammp_ext.data.sources import iter_source, reader
@@ -60,6 +61,7 @@ class PrepareResult:
     skipped: bool
     message: str
     manifest: dict[str, Any]
+    warnings: tuple[str, ...] = ()  # implausible tracks found (data.plausibility)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -218,6 +220,8 @@ def prepare(
     source_kind: str = "",
     source_options: Mapping[str, Any] | None = None,
     force: bool = False,
+    limits: Limits = DEFAULT_LIMITS,
+    strict: bool = False,
     progress: bool = True,
 ) -> PrepareResult:
     """Build the scene cache ``out`` from recordings (an iterable, or a loader called only
@@ -228,11 +232,14 @@ def prepare(
     recordings themselves are hashed (they are materialised for that). ``source_kind``
     and ``source_options`` (the reader and its options) enter the fingerprint too. One build
     at a time per cache folder: a second one fails with ``FolderLocked`` (``folder_lock``).
+    Every recording built is checked against ``limits`` (``check_recording``): findings come
+    back in ``PrepareResult.warnings``, or, with ``strict``, stop the build (``DataError``,
+    nothing written).
     """
     out = Path(out)
     with folder_lock(out, "cache build"):
         return _prepare(recordings, out, scenes, lanes, sources, source_kind, source_options,
-                        force, progress)  # fmt: skip
+                        force, limits, strict, progress)  # fmt: skip
 
 
 def _prepare(
@@ -244,6 +251,8 @@ def _prepare(
     source_kind: str,
     source_options: Mapping[str, Any] | None,
     force: bool,
+    limits: Limits,
+    strict: bool,
     progress: bool,
 ) -> PrepareResult:
     remove_stale_builds(out)  # under the lock: whatever build folder is left, its job is dead
@@ -282,6 +291,7 @@ def _prepare(
     stats = {split: _SplitStats() for split in SPLITS}
     described_recordings = []
     names: set[str] = set()
+    warnings: list[str] = []
     items = iter(recordings() if callable(recordings) else recordings)
     with (
         CacheBuild(out) as build,
@@ -296,6 +306,14 @@ def _prepare(
                     "expected unique recording names"
                 )
             names.add(recording.name)
+            found = check_recording(recording, limits).problems()
+            if found and strict:
+                raise DataError(
+                    "implausible tracks (prepare --strict): "
+                    + "; ".join(found)
+                    + "; fix the data, or raise data.max_speed_m_s / data.max_accel_m_s2"
+                )
+            warnings += found
             bar.set_postfix_str(recording.name)
             described_recordings.append(
                 _add_recording(build, len(names) - 1, recording, scenes, lanes, stats)
@@ -322,7 +340,7 @@ def _prepare(
         f"(train {manifest['counts']['train']}, val {manifest['counts']['val']}, "
         f"test {manifest['counts']['test']})"
     )
-    return PrepareResult(out, False, message, manifest)
+    return PrepareResult(out, False, message, manifest, tuple(warnings))
 
 
 def _add_recording(
@@ -345,19 +363,22 @@ def _add_recording(
         found = estimate_centerlines(x, y, built.lane, built.vehicle_id, built.frame)
         recording = dataclasses.replace(recording, centerlines=tuple(found))
     counts = lane_counts(recording, built, lanes)
-    build.add(index, recording, built, counts)
+    origin = build.add(index, recording, built, counts)
     vehicles = built.vehicles_per_scene()
     for code, split in enumerate(SPLITS):
         mask = built.split == code
         stats[split].add(vehicles[mask], counts[mask])
-    return _describe_recording(index, recording, built)
+    return _describe_recording(index, recording, built, origin)
 
 
-def _describe_recording(index: int, recording: Recording, built: RecordingScenes) -> dict[str, Any]:
+def _describe_recording(
+    index: int, recording: Recording, built: RecordingScenes, origin: list[float]
+) -> dict[str, Any]:
     frames = built.frame
     return {
         "index": index,
         "name": recording.name,
+        "origin": origin,
         "hz": recording.hz,
         "step": built.step,
         "rows": len(frames),
@@ -399,6 +420,7 @@ def prepare_from_config(
     out: str | Path | None = None,
     *,
     force: bool = False,
+    strict: bool = False,
     progress: bool = True,
 ) -> PrepareResult:
     """``prepare`` with the reader of ``config.data.source`` (``raw`` and ``out`` default to
@@ -426,6 +448,8 @@ def prepare_from_config(
         source_kind=kind,
         source_options=options,
         force=force,
+        limits=Limits(config.data.max_speed_m_s, config.data.max_accel_m_s2),
+        strict=strict,
         progress=progress,
     )
     resolved = config.replace(**{"data.raw": str(raw), "data.cache": str(out)})

@@ -52,6 +52,7 @@ TRACKS_SCHEMA = pa.schema(
 )
 
 VEHICLE_CLASSES = ("car", "truck", "motorcycle", "unknown")
+MAX_COORDINATE_M = 4e7  # the Earth's circumference: any georeferenced frame fits in it
 
 
 @dataclass(frozen=True)
@@ -130,12 +131,13 @@ def make_tracks_table(
             "expected an id >= 0 (the splits are by id)"
         )
     for name, col in (("x", x), ("y", y)):
-        bad = ~np.isfinite(col)
+        bad = ~(np.abs(col) <= MAX_COORDINATE_M)  # NaN fails too
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise DataError(
-                f"{source}: row {int(row_numbers[i])}: column {name!r} is {col[i]!r}, "
-                "expected a finite number"
+                f"{source}: row {int(row_numbers[i])}: column {name!r} is {float(col[i])!r} m, "
+                f"expected a finite coordinate within +-{MAX_COORDINATE_M:g} m (the size of "
+                "the Earth; in other units than the reader's?)"
             )
     if lane_id is None:
         lanes_arr = pa.nulls(n, pa.int32())

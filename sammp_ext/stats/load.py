@@ -122,6 +122,7 @@ def read_cache_recordings(cache_dir: str | Path) -> list[Recording]:
         part = tracks.slice(a, b - a)
         n = b - a
         hz = float(info["hz"])
+        x0, y0 = info.get("origin", [0.0, 0.0])  # positions are stored relative to it
         frame = np.asarray(part["frame"].to_numpy(), dtype=np.int64)
         lane = part["lane"].combine_chunks()
         if info.get("lane_method") == "bands":
@@ -132,8 +133,8 @@ def read_cache_recordings(cache_dir: str | Path) -> list[Recording]:
                 part["vehicle_id"].combine_chunks(),
                 pa.array(frame),
                 pa.array(frame / hz),
-                pa.array(np.asarray(part["x"].to_numpy(), dtype=np.float64)),
-                pa.array(np.asarray(part["y"].to_numpy(), dtype=np.float64)),
+                pa.array(np.asarray(part["x"].to_numpy(), dtype=np.float64) + x0),
+                pa.array(np.asarray(part["y"].to_numpy(), dtype=np.float64) + y0),
                 lane,
                 pa.array(np.full(n, np.nan, dtype=np.float32)),
                 pa.array(np.full(n, np.nan, dtype=np.float32)),
