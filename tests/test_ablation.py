@@ -132,7 +132,7 @@ seeds = [0, 5]
     )
 
     def unnamed(a: Ablation) -> list[tuple[str, int, Config]]:
-        return [(v, s, dataclasses.replace(c, name="")) for v, s, c in a.runs()]
+        return [(v, s, dataclasses.replace(c, name="run")) for v, s, c in a.runs()]
 
     assert unnamed(load_ablation(quoted)) == unnamed(ablation)
     tables = _ablation(
