@@ -74,7 +74,11 @@ def test_round_trip(tmp_path: Path, source: Path) -> None:
         mine = tracks.filter(np.asarray(tracks["recording"]) == index)
         assert np.array_equal(mine["vehicle_id"].to_numpy(), rec.tracks["vehicle_id"].to_numpy())
         assert np.array_equal(mine["frame"].to_numpy(), rec.tracks["frame"].to_numpy())
-        assert np.array_equal(mine["x"].to_numpy(), rec.tracks["x"].to_numpy().astype(np.float32))
+        # float32 relative to the recording's origin, the rounded middle of its positions
+        x = rec.tracks["x"].to_numpy()
+        x0, y0 = read_manifest(out)["recordings"][index]["origin"]
+        assert x0 == np.round((x.min() + x.max()) / 2)
+        assert np.array_equal(mine["x"].to_numpy(), (x - x0).astype(np.float32))
         assert np.array_equal(mine["lane"].to_numpy(), b.lane)
 
     for code, split in enumerate(SPLITS):
@@ -335,8 +339,9 @@ def test_real_ngsim_sample_with_cad_lanes(shared_data: Path, tmp_path: Path) -> 
     centerlines, _ = read_lanes(result.out, 1)
     test = read_scenes(result.out, "test")
     tracks = read_tracks(result.out)
+    x0, y0 = result.manifest["recordings"][0]["origin"]  # tracks are stored relative to it
     at = {
-        f: (x, y)
+        f: (x + x0, y + y0)
         for f, x, y in zip(*(tracks[c].to_pylist() for c in ("frame", "x", "y")), strict=True)
     }
     for frame, lanes in zip(test["frame"].to_pylist(), test["lanes"].to_pylist(), strict=True):

@@ -48,11 +48,12 @@ def test_hz_and_units_flags_reach_the_manifest_and_convert_feet(tmp_path: Path) 
     lane = (vid - 1) % 3 + 1
     expected_x = (6.0 + 12.0 * (lane - 1)) * FT  # by hand: 6 ft = 1.8288 m, 18 ft, 30 ft
     expected_y = (10.0 * vid + 2.0 * frame) * FT
-    np.testing.assert_array_equal(np.array(tracks["x"]), expected_x.astype(np.float32))
-    np.testing.assert_array_equal(np.array(tracks["y"]), expected_y.astype(np.float32))
+    x0, y0 = recording["origin"]  # stored in float32 relative to the recording's origin
+    np.testing.assert_allclose(np.array(tracks["x"]) + x0, expected_x, atol=1e-5)
+    np.testing.assert_allclose(np.array(tracks["y"]) + y0, expected_y, atol=1e-5)
     first = (vid == 1) & (frame == 0)
-    assert np.array(tracks["x"])[first][0] == np.float32(1.8288)
-    assert np.array(tracks["y"])[first][0] == np.float32(3.048)
+    assert np.array(tracks["x"])[first][0] + x0 == pytest.approx(1.8288, abs=1e-6)
+    assert np.array(tracks["y"])[first][0] + y0 == pytest.approx(3.048, abs=1e-6)
 
 
 def test_hz_flag_overrides_the_config_file(
@@ -72,15 +73,17 @@ def test_hz_flag_overrides_the_config_file(
     assert "up to date" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize(("value", "shown"), [("0", "0.0"), ("-1", "-1.0"), ("inf", "inf")])
+@pytest.mark.parametrize("value", ["0", "-1", "inf"])
 def test_a_bad_hz_exits_2_naming_the_flag_and_value(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, shown: str
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str
 ) -> None:
     raw, cache = _tracks_csv(tmp_path / "tracks.csv"), tmp_path / "cache"
     argv = ["prepare", "--source", "tracks", "--raw", str(raw), "--out", str(cache), "--quiet"]
-    assert main([*argv, "--hz", value]) == 2
+    with pytest.raises(SystemExit) as stop:  # argparse checks the number itself
+        main([*argv, "--hz", value])
+    assert stop.value.code == 2
     err = capsys.readouterr().err
-    assert f"data.hz (--hz): expected a frame rate > 0 [Hz], got {shown}" in err
+    assert f"argument --hz: expected float > 0, got '{value}'" in err
     assert not cache.exists()
 
 

@@ -48,27 +48,31 @@ def reference(scenes: pa.Table, recs: list[Recording], i: int) -> dict[str, np.n
     rec = recs[row["recording"]]
     step = round(rec.hz / SCENES.rate_hz)
     t = rec.tracks
+    # the cache keeps float32 positions relative to the middle of the recording's, rounded
+    x, y = t["x"].to_numpy(), t["y"].to_numpy()
+    middle = np.round([(x.min() + x.max()) / 2, (y.min() + y.max()) / 2])
     pos = {
-        (v, f): (x, y)
-        for v, f, x, y in zip(
+        (v, f): (px, py)
+        for v, f, px, py in zip(
             t["vehicle_id"].to_pylist(),
             t["frame"].to_pylist(),
-            np.float32(t["x"].to_numpy()).tolist(),
-            np.float32(t["y"].to_numpy()).tolist(),
+            np.float32(x - middle[0]).tolist(),
+            np.float32(y - middle[1]).tolist(),
             strict=True,
         )
     }
     t0, ego = row["frame"], row["ego_id"]
     vehicles = [ego, *row["neighbour_ids"]]
-    origin = np.array(pos[(ego, t0)], dtype=np.float64)
+    local = np.array(pos[(ego, t0)], dtype=np.float64)
     traj = np.zeros((len(vehicles), H + F, 2), dtype=np.float32)
     mask = np.zeros((len(vehicles), H + F), dtype=bool)
     for a, v in enumerate(vehicles):
         for k, k_step in enumerate(range(-(H - 1), F + 1)):
             p = pos.get((v, t0 + step * k_step))
             if p is not None:
-                traj[a, k] = np.float32(p) - np.float32(origin)
+                traj[a, k] = np.float32(p) - np.float32(local)
                 mask[a, k] = True
+    origin = local + middle  # back in the recording's frame, in float64
     return {"vehicles": np.array(vehicles), "origin": origin, "traj": traj, "mask": mask}
 
 

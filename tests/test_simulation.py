@@ -166,8 +166,10 @@ def test_same_seed_same_tracks_other_seed_other_tracks(
     ],
 )
 def test_bad_config_is_refused(tmp_path: Path, key: str, value: float, match: str) -> None:
-    config = SimulationConfig(scenario="curve", **{key: value})  # type: ignore[arg-type]
+    """Out of its range the section is refused when built; in range but without traffic, by
+    simulate; either way before anything is written."""
     with pytest.raises(ConfigError, match=match):
+        config = SimulationConfig(scenario="curve", **{key: value})  # type: ignore[arg-type]
         simulate(config, tmp_path / "out", progress=False)
     assert not (tmp_path / "out").exists()
 
