@@ -13,6 +13,30 @@ from pathlib import Path
 
 from sammp_ext.errors import SammpError
 
+
+def _number(kind: type, rule: str, holds: Callable[[float], bool]) -> Callable[[str], float]:
+    """An argparse ``type``: ``kind`` of the text, which must satisfy ``rule`` (argparse then
+    exits with 2 naming the option, the value and the rule)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {kind.__name__} {rule}, got {text!r}"
+            ) from None
+        if not holds(value) or value != value:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__} {rule}, got {text!r}")
+        return value
+
+    parse.__name__ = f"{kind.__name__} {rule}"
+    return parse
+
+
+COUNT = _number(int, ">= 1", lambda v: v >= 1)
+INDEX = _number(int, ">= 0", lambda v: v >= 0)
+POSITIVE = _number(float, "> 0", lambda v: 0 < v < float("inf"))
+
 Handler = Callable[[argparse.Namespace], int]
 
 
@@ -90,8 +114,15 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _prepare(args: argparse.Namespace) -> int:
+    from sammp_ext.data.cache import verify_files
     from sammp_ext.data.prepare import prepare_from_config
 
+    if args.verify:
+        if args.out is None:
+            raise SammpError("prepare --verify: give the cache to check with --out")
+        verify_files(args.out, checksums=True)
+        print(f"{args.out}: every file matches its size and checksum in the manifest")
+        return 0
     config = _config_from_args(
         args,
         **{
@@ -109,7 +140,11 @@ def _prepare(args: argparse.Namespace) -> int:
             f"{' and '.join(given)}: options of --source tracks only "
             f"(data.source is {config.data.source!r})"
         )
-    result = prepare_from_config(config, force=args.force, progress=not args.quiet)
+    result = prepare_from_config(
+        config, force=args.force, strict=args.strict, progress=not args.quiet
+    )
+    for warning in result.warnings:
+        print(f"sammp-ext prepare: warning: {warning}", file=sys.stderr)
     print(result.message)
     print(result.summary())
     return 0
@@ -151,17 +186,30 @@ def _train(args: argparse.Namespace) -> int:
     init = [] if args.init is None else [("train.init", str(args.init))]
     config = load_config(args.config, [*args.overrides, *init])
     result = train(
-        config, data=args.data, out=args.out, resume=args.resume, progress=not args.quiet
+        config,
+        data=args.data,
+        out=args.out,
+        resume=args.resume,
+        allow_missing_lanes=args.allow_missing_lanes,
+        progress=not args.quiet,
     )
     if os.environ.get("RANK", "0") == "0":  # under torchrun, one summary, not one per process
         print(result.summary())
     return 0
 
 
+def _add_lanes_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--allow-missing-lanes",
+        action="store_true",
+        help="run a lane model on a cache without lanes (it then forecasts as the base model)",
+    )
+
+
 def _add_threads_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--threads",
-        type=int,
+        type=INDEX,
         default=0,
         help="torch CPU threads (0 = torch's default; 1 on a shared or small machine)",
     )
@@ -190,6 +238,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         trajectories=args.trajectories,
         ci=args.ci,
         resamples=args.resamples,
+        allow_missing_lanes=args.allow_missing_lanes,
         progress=not (args.quiet or args.json),
     )
     groups = args.group or ["ego"]
@@ -213,6 +262,7 @@ def _track(args: argparse.Namespace) -> int:
         out=args.out,
         batch_size=args.batch_size,
         device=args.device,
+        allow_missing_lanes=args.allow_missing_lanes,
         progress=not args.quiet,
     )
     print(f"wrote {out}")
@@ -255,6 +305,7 @@ def _plot(args: argparse.Namespace) -> int:
             vehicle=args.vehicle,
             steps=args.steps,
             device=args.device,
+            allow_missing_lanes=args.allow_missing_lanes,
         )
     print(f"wrote {out}")
     return 0
@@ -329,8 +380,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="simulate a built-in SUMO scenario")
     p.add_argument("--scenario", choices=["ngsim-like", "merge", "curve", "us101"], default=None)
-    p.add_argument("--seconds", type=float, default=None, help="simulated seconds recorded")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seconds", type=POSITIVE, default=None, help="simulated seconds recorded")
+    p.add_argument("--seed", type=INDEX, default=None)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
@@ -342,19 +393,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", choices=["ngsim-like", "merge", "curve", "us101"], default=None)
     p.add_argument("--real", type=Path, required=True, help="real data: a cache or raw source")
     p.add_argument("--real-source", choices=["ngsim", "deo-mat", "sumo", "tracks"], default=None)
-    p.add_argument("--real-hz", type=float, default=None, help="frame rate of a tracks file")
+    p.add_argument("--real-hz", type=POSITIVE, default=None, help="frame rate of a tracks file")
     p.add_argument("--real-units", choices=["m", "ft"], default=None)
-    p.add_argument("--trials", type=int, required=True, help="completed trials wanted (>= 1)")
+    p.add_argument("--trials", type=COUNT, required=True, help="completed trials wanted (>= 1)")
     p.add_argument("--out", type=Path, required=True, help="calibrated config file (.toml)")
     p.add_argument(
-        "--thin", type=int, default=1, help="keep 1 simulated vehicle in K (as the real sample)"
+        "--thin", type=COUNT, default=1, help="keep 1 simulated vehicle in K (as the real sample)"
     )
-    p.add_argument("--seconds", type=float, default=None, help="simulated seconds per trial")
+    p.add_argument("--seconds", type=POSITIVE, default=None, help="simulated seconds per trial")
     p.add_argument(
-        "--repeats", type=int, default=1, help="seeds simulated per trial, statistics pooled"
+        "--repeats", type=COUNT, default=1, help="seeds simulated per trial, statistics pooled"
     )
-    p.add_argument("--jobs", type=int, default=1, help="trials at a time")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampler and the thinning")
+    p.add_argument("--jobs", type=COUNT, default=1, help="trials at a time")
+    p.add_argument("--seed", type=INDEX, default=0, help="seed of the sampler and the thinning")
     p.add_argument(
         "--warm-start",
         type=Path,
@@ -371,12 +422,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="cache folder")
     p.add_argument("--lanes-dir", type=Path, default=None, help="NGSIM CAD lane files folder")
     p.add_argument(
-        "--hz", type=float, default=None, help="tracks: frame rate of the file [Hz] (data.hz)"
+        "--hz", type=POSITIVE, default=None, help="tracks: frame rate of the file [Hz] (data.hz)"
     )
     p.add_argument(
         "--units", choices=["m", "ft"], default=None, help="tracks: units of the file (data.units)"
     )
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    p.add_argument(
+        "--verify", action="store_true", help="only check --out's files against the manifest"
+    )
+    p.add_argument(
+        "--strict", action="store_true", help="refuse implausible speeds and accelerations"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
     p.set_defaults(handler=_prepare)
@@ -389,11 +446,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--against", type=Path, default=None, help="a second dataset to compare to")
     p.add_argument("--source", choices=sources, default=None, help="reader of DATA (data.source)")
     p.add_argument("--against-source", choices=sources, default=None, help="default: --source")
-    p.add_argument("--hz", type=float, default=None, help="tracks: frame rate [Hz] (data.hz)")
+    p.add_argument("--hz", type=POSITIVE, default=None, help="tracks: frame rate [Hz] (data.hz)")
     p.add_argument("--units", choices=["m", "ft"], default=None, help="tracks: units (data.units)")
-    p.add_argument("--thin", type=int, default=1, help="keep one vehicle of DATA in THIN")
-    p.add_argument("--against-thin", type=int, default=1, help="keep one of OTHER in THIN")
-    p.add_argument("--seed", type=int, default=0, help="seed of the thinning")
+    p.add_argument("--thin", type=COUNT, default=1, help="keep one vehicle of DATA in THIN")
+    p.add_argument("--against-thin", type=COUNT, default=1, help="keep one of OTHER in THIN")
+    p.add_argument("--seed", type=INDEX, default=0, help="seed of the thinning")
     p.add_argument("--lanes", choices=["auto", "data", "bands"], default="auto", help="lane ids")
     p.add_argument(
         "--band-origin",
@@ -407,6 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_stats)
 
     p = sub.add_parser("train", help="train a model from a config file")
+    _add_lanes_arg(p)
     p.add_argument("config", type=Path, help="TOML config, e.g. configs/tiny.toml")
     p.add_argument("--data", type=Path, default=None, help="scene cache (default: data.cache)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: train.out/NAME)")
@@ -424,6 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_train)
 
     p = sub.add_parser("evaluate", help="the paper's table for runs and the CV baseline")
+    _add_lanes_arg(p)
     p.add_argument("runs", nargs="*", type=Path, help="run folders or checkpoint files")
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
@@ -434,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         help="agents scored (default ego); repeat for both tables from one pass",
     )
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=COUNT, default=256)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda ...")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument(
@@ -449,30 +508,32 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="LEVEL",
         help="bootstrap interval over test scenes of every figure (--ci: 95 %%; --ci 0.9 ...)",
     )
-    p.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples (--ci)")
+    p.add_argument("--resamples", type=COUNT, default=1000, help="bootstrap resamples (--ci)")
     _add_threads_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_evaluate)
 
     p = sub.add_parser("track", help="OT trajectories of a run's forecasts -> parquet")
+    _add_lanes_arg(p)
     p.add_argument("run", type=Path, help="run folder or checkpoint file")
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument("--out", type=Path, required=True, help="output .parquet file")
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=COUNT, default=256)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda ...")
     _add_threads_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_track)
 
     p = sub.add_parser("plot", help="figures: attention, density, trajectories, curves")
+    _add_lanes_arg(p)
     p.add_argument("kind", choices=["attention", "density", "trajectories", "curves"])
     p.add_argument("runs", nargs="+", type=Path, help="run folder(s); several for curves")
     p.add_argument("--data", type=Path, default=None, help="scene cache (not for curves)")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
-    p.add_argument("--scene", type=int, default=0, help="position of the scene in the split")
-    p.add_argument("--vehicle", type=int, default=None, help="vehicle id (default: the ego)")
-    p.add_argument("--steps", type=int, nargs="*", default=None, help="forecast steps shown")
+    p.add_argument("--scene", type=INDEX, default=0, help="position of the scene in the split")
+    p.add_argument("--vehicle", type=INDEX, default=None, help="vehicle id (default: the ego)")
+    p.add_argument("--steps", type=COUNT, nargs="*", default=None, help="forecast steps shown")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="output .png")
     p.set_defaults(handler=_plot)
@@ -481,17 +542,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", type=Path, help="run folder or checkpoint file")
     p.add_argument("--tracks", type=Path, required=True, help="tracks file (CSV or parquet)")
     p.add_argument("--out", type=Path, required=True, help="output .parquet")
-    p.add_argument("--hz", type=float, default=10.0, help="frame rate of the tracks file")
+    p.add_argument("--hz", type=POSITIVE, default=10.0, help="frame rate of the tracks file")
     p.add_argument("--units", choices=["m", "ft"], default="m")
-    p.add_argument("--t0", type=int, default=None, help="current frame (default: the last)")
-    p.add_argument("--ego", type=int, default=None, help="vehicle id centring the scene")
+    p.add_argument("--t0", type=INDEX, default=None, help="current frame (default: the last)")
+    p.add_argument("--ego", type=INDEX, default=None, help="vehicle id centring the scene")
     p.add_argument("--recording", default=None, help="recording to use if several")
     p.add_argument("--device", default="cpu")
     p.set_defaults(handler=_predict)
 
     p = sub.add_parser("ablate", help="train and evaluate every variant x seed of an ablation")
     p.add_argument("file", type=Path, help="e.g. configs/ablations/heads.toml (docs/ablations.md)")
-    p.add_argument("--jobs", type=int, default=1, help="runs at a time, each in its own process")
+    p.add_argument("--jobs", type=COUNT, default=1, help="runs at a time, each in its own process")
     p.add_argument("--out", type=Path, default=None, help="default runs/ablations/NAME")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -502,7 +563,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulation-to-real experiment: sim, real, sim + fine-tune, seeds, intervals",
     )
     p.add_argument("file", type=Path, help="e.g. configs/results/real_us101.toml")
-    p.add_argument("--jobs", type=int, default=2, help="runs trained at a time")
+    p.add_argument("--jobs", type=COUNT, default=2, help="runs trained at a time")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(handler=_transfer)
 
@@ -514,7 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
     p.add_argument(
-        "--jobs", type=int, default=2, help="models trained at a time, each in its own process"
+        "--jobs", type=COUNT, default=2, help="models trained at a time, each in its own process"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_config_args(p)

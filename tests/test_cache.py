@@ -6,6 +6,7 @@ import dataclasses
 import gc
 import hashlib
 import json
+import os
 import subprocess
 import weakref
 from pathlib import Path
@@ -73,7 +74,11 @@ def test_round_trip(tmp_path: Path, source: Path) -> None:
         mine = tracks.filter(np.asarray(tracks["recording"]) == index)
         assert np.array_equal(mine["vehicle_id"].to_numpy(), rec.tracks["vehicle_id"].to_numpy())
         assert np.array_equal(mine["frame"].to_numpy(), rec.tracks["frame"].to_numpy())
-        assert np.array_equal(mine["x"].to_numpy(), rec.tracks["x"].to_numpy().astype(np.float32))
+        # float32 relative to the recording's origin, the rounded middle of its positions
+        x = rec.tracks["x"].to_numpy()
+        x0, y0 = read_manifest(out)["recordings"][index]["origin"]
+        assert x0 == np.round((x.min() + x.max()) / 2)
+        assert np.array_equal(mine["x"].to_numpy(), (x - x0).astype(np.float32))
         assert np.array_equal(mine["lane"].to_numpy(), b.lane)
 
     for code, split in enumerate(SPLITS):
@@ -334,8 +339,9 @@ def test_real_ngsim_sample_with_cad_lanes(shared_data: Path, tmp_path: Path) -> 
     centerlines, _ = read_lanes(result.out, 1)
     test = read_scenes(result.out, "test")
     tracks = read_tracks(result.out)
+    x0, y0 = result.manifest["recordings"][0]["origin"]  # tracks are stored relative to it
     at = {
-        f: (x, y)
+        f: (x + x0, y + y0)
         for f, x, y in zip(*(tracks[c].to_pylist() for c in ("frame", "x", "y")), strict=True)
     }
     for frame, lanes in zip(test["frame"].to_pylist(), test["lanes"].to_pylist(), strict=True):
@@ -358,3 +364,30 @@ def test_the_scene_frame_does_not_rebuild_the_cache(tmp_path: Path, source: Path
     assert calls == 0 and again.skipped
     _, calls = build(out, source, dataclasses.replace(SCENES, history=SCENES.history - 1))
     assert calls == 1  # a cache-time key does
+
+
+def test_a_killed_builds_folder_goes_even_when_the_cache_is_up_to_date(
+    tmp_path: Path, source: Path
+) -> None:
+    out = tmp_path / "cache"
+    build(out, source)
+    stale = tmp_path / f".cache.building-{os.getpid()}-killed"  # a live pid: the lock decides
+    stale.mkdir()
+    again, calls = build(out, source)
+    assert again.skipped and calls == 0
+    assert _listing(tmp_path) == ["cache", "raw"]
+
+
+def test_a_cache_inside_its_raw_folder_is_not_its_own_input(tmp_path: Path, source: Path) -> None:
+    out = source.parent / "cache"  # raw/cache
+    calls = []
+
+    def loader():
+        calls.append(1)
+        return iter(recordings())
+
+    for _ in range(2):
+        result = prepare(loader, out, SCENES, LANES, sources=[source.parent], progress=False)
+    assert result.skipped and len(calls) == 1
+    names = [s["name"] for s in read_manifest(out)["sources"]]
+    assert names == ["raw/tracks.txt"]

@@ -16,6 +16,7 @@ never leaves a partial cache behind and keeps the previous one until the last mo
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -127,13 +128,47 @@ def read_manifest(cache_dir: str | Path) -> dict[str, Any]:
             f"{cache_dir}: cache schema version {version!r}, but this sammp-ext reads version "
             f"{SCHEMA_VERSION}; {_rebuild_hint(cache_dir)}"
         )
+    _check_manifest(manifest, path, cache_dir)
     return manifest
+
+
+_MANIFEST_KEYS = {
+    "fingerprint": str, "protocol": dict, "sources": list, "recordings": list, "counts": dict,
+}  # fmt: skip
+
+
+def _check_manifest(manifest: dict[str, Any], path: Path, cache_dir: Path) -> None:
+    """The keys readers rely on, with their types; the protocol's keys known to this
+    version (``ScenesConfig``, ``LanesConfig``)."""
+    from sammp_ext.config import LanesConfig, ScenesConfig
+
+    def fail(what: str) -> CacheError:
+        return CacheError(f"{path}: {what}; {_rebuild_hint(cache_dir)}")
+
+    for key, kind in _MANIFEST_KEYS.items():
+        if not isinstance(manifest.get(key), kind):
+            raise fail(f"key {key!r} missing or not a {kind.__name__}")
+    for section, cls in (("scenes", ScenesConfig), ("lanes", LanesConfig)):
+        values = manifest["protocol"].get(section)
+        if not isinstance(values, dict):
+            raise fail(f"key 'protocol.{section}' missing or not a dict")
+        unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise fail(f"protocol.{section} has key {unknown[0]!r}, unknown to this version")
+    for i, recording in enumerate(manifest["recordings"]):
+        if not isinstance(recording, dict) or not {"name", "step"} <= set(recording):
+            raise fail(f"recordings[{i}]: expected a dict with 'name' and 'step'")
 
 
 def _read(path: Path, schema: pa.Schema, cache_dir: Path) -> pa.Table:
     if not path.is_file():
         raise CacheError(f"{path}: missing from the cache; {_rebuild_hint(cache_dir)}")
-    table = pq.read_table(path)
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise CacheError(
+            f"{path}: unreadable parquet file ({exc}); {_rebuild_hint(cache_dir)}"
+        ) from exc
     if not table.schema.equals(schema):
         got = ", ".join(f"{f.name}: {f.type}" for f in table.schema)
         expected = ", ".join(f"{f.name}: {f.type}" for f in schema)
@@ -216,7 +251,6 @@ class CacheBuild:
     def __init__(self, out: Path) -> None:
         self.out = Path(out)
         self.out.parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_builds(self.out)
         self.tmp = (
             self.out.parent / f".{self.out.name}{_BUILDING}{os.getpid()}-{secrets.token_hex(4)}"
         )
@@ -242,18 +276,28 @@ class CacheBuild:
 
     def add(
         self, index: int, recording: Recording, scenes: RecordingScenes, lanes: np.ndarray
-    ) -> None:
+    ) -> list[float]:
         """Append one recording: its tracks, lanes and scenes (``lanes`` (S,): lane windows
-        per scene)."""
+        per scene). Returns the recording's origin ``[x0, y0]`` [m]: its positions are stored
+        in float32 relative to it (``recording_origin``), so that their precision does not
+        depend on where the data's frame puts its origin."""
         n = len(scenes.vehicle_id)
+        origin = recording_origin(scenes.xy)
+        local = scenes.xy - origin
+        if len(local) and np.abs(local).max() > MAX_EXTENT_M:
+            raise CacheError(
+                f"recording {recording.name!r}: positions span more than {MAX_EXTENT_M:g} m "
+                f"around their middle ({np.abs(local).max():.3g} m); expected one road "
+                "section (stored in float32, their precision would be lost)"
+            )
         self._tracks.write_table(
             pa.Table.from_arrays(
                 [
                     pa.array(np.full(n, index, dtype=np.int32)),
                     pa.array(scenes.vehicle_id),
                     pa.array(scenes.frame),
-                    pa.array(scenes.xy[:, 0].astype(np.float32)),
-                    pa.array(scenes.xy[:, 1].astype(np.float32)),
+                    pa.array(local[:, 0].astype(np.float32)),
+                    pa.array(local[:, 1].astype(np.float32)),
                     pa.array(scenes.lane.astype(np.int32)),
                 ],
                 schema=TRACKS_SCHEMA,
@@ -279,21 +323,72 @@ class CacheBuild:
             if table.num_rows:
                 self._scenes[split].write_table(table)
             self.counts[split] += table.num_rows
+        return [float(origin[0]), float(origin[1])]
 
     def _close_writers(self) -> None:
         for writer in (self._tracks, *self._scenes.values()):
             writer.close()
 
-    def commit(self, manifest: Mapping[str, Any]) -> None:
-        """Finish the files, write the manifest last, and rename the folder over ``out``."""
+    def commit(self, manifest: Mapping[str, Any]) -> dict[str, Any]:
+        """Finish the files, write the manifest last (with ``files``: each data file's size
+        and sha256), rename the folder over ``out``; return the manifest written."""
         self._close_writers()
         pq.write_table(
             pa.Table.from_pylist(self._lanes, schema=LANES_SCHEMA),
             self.tmp / LANES_FILE,
             compression="zstd",
         )
+        manifest = {**manifest, "files": describe_files(self.tmp)}
         (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         _replace_dir(self.tmp, self.out)
+        return manifest
+
+
+MAX_EXTENT_M = 1e5  # float32 keeps ~8 mm at 100 km from the recording's origin
+
+
+def recording_origin(xy: np.ndarray) -> np.ndarray:
+    """``(2,)`` float64: the middle of a recording's positions ``(N, 2)``, rounded to the
+    metre (0 for none); the cache stores positions relative to it."""
+    if len(xy) == 0:
+        return np.zeros(2)
+    return np.round((xy.min(axis=0) + xy.max(axis=0)) / 2)
+
+
+def describe_files(cache_dir: Path) -> dict[str, dict[str, Any]]:
+    """Every data file of a cache (the manifest aside): its size and sha256, by path
+    relative to the cache."""
+    return {
+        p.relative_to(cache_dir).as_posix(): {"bytes": p.stat().st_size, "sha256": file_digest(p)}
+        for p in sorted(cache_dir.rglob("*"))
+        if p.is_file() and p.name != MANIFEST
+    }
+
+
+def verify_files(cache_dir: str | Path, *, checksums: bool = False) -> None:
+    """``CacheError`` naming the first data file of the cache that is missing, of another
+    size than its manifest records, or (with ``checksums``) of another content. Sizes are a
+    cheap check that every reader makes on opening; checksums read every byte."""
+    cache_dir = Path(cache_dir)
+    manifest = read_manifest(cache_dir)
+    files = manifest.get("files")
+    if files is None:  # a cache from before the manifest listed its files
+        return
+    for name, expected in files.items():
+        path = cache_dir / name
+        if not path.is_file():
+            raise CacheError(f"{path}: missing from the cache; {_rebuild_hint(cache_dir)}")
+        size = path.stat().st_size
+        if size != expected["bytes"]:
+            raise CacheError(
+                f"{path}: {size} bytes, the manifest records {expected['bytes']}: the file was "
+                f"changed or truncated; {_rebuild_hint(cache_dir)}"
+            )
+        if checksums and file_digest(path) != expected["sha256"]:
+            raise CacheError(
+                f"{path}: its content differs from the manifest's checksum (damaged or "
+                f"edited); {_rebuild_hint(cache_dir)}"
+            )
 
 
 def _replace_dir(new: Path, out: Path) -> None:
@@ -311,13 +406,8 @@ def _replace_dir(new: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _remove_stale_builds(out: Path) -> None:
-    """Remove hidden build folders of ``out`` left by processes that no longer run."""
+def remove_stale_builds(out: Path) -> None:
+    """Remove the hidden build folders of ``out`` left by killed builds. Call it holding
+    ``out``'s lock (``prepare`` does): no other build of ``out`` runs then."""
     for path in out.parent.glob(f".{out.name}{_BUILDING}*"):
-        pid_text = path.name.rsplit(_BUILDING, 1)[1].split("-", 1)[0]
-        try:
-            os.kill(int(pid_text), 0)
-        except (ValueError, ProcessLookupError):
-            shutil.rmtree(path, ignore_errors=True)
-        except PermissionError:
-            continue
+        shutil.rmtree(path, ignore_errors=True)

@@ -23,7 +23,13 @@ from tqdm import tqdm
 from lanes import Centerline
 from lanes.window import LaneWindows
 from sammp_ext.config import LanesConfig, ScenesConfig
-from sammp_ext.data.cache import read_lanes, read_manifest, read_scenes, read_tracks
+from sammp_ext.data.cache import (
+    read_lanes,
+    read_manifest,
+    read_scenes,
+    read_tracks,
+    verify_files,
+)
 from sammp_ext.data.scenes import TrackIndex, csr_expand, window_steps
 from sammp_ext.errors import CacheError
 
@@ -128,6 +134,7 @@ class SceneDataset(Dataset[SceneBatch]):
         self.cache_dir = Path(cache_dir)
         self.split = split
         self.manifest = read_manifest(self.cache_dir)
+        verify_files(self.cache_dir)  # sizes: a truncated or replaced file fails here, named
         protocol = self.manifest["protocol"]
         self.scenes_config = ScenesConfig(**protocol["scenes"])
         self.lanes_config = lanes_config or LanesConfig(**protocol["lanes"])
@@ -166,6 +173,10 @@ class SceneDataset(Dataset[SceneBatch]):
         member_vid[~is_ego] = nb_ids
         self._member_track = self._tracks_of(np.repeat(self.recording, counts), member_vid)
 
+        # positions are stored relative to each recording's origin (0 in older caches)
+        self._recording_origin = np.array(
+            [r.get("origin", [0.0, 0.0]) for r in recordings], dtype=np.float64
+        ).reshape(-1, 2)
         steps = np.array([r["step"] for r in recordings], dtype=np.int64)
         self._scene_step = steps[self.recording] if len(steps) else np.zeros(0, np.int64)
         self._window = window_steps(self.scenes_config)
@@ -247,6 +258,7 @@ class SceneDataset(Dataset[SceneBatch]):
         vehicle_id[dest] = self._track_vid[track]
         mask = flat_mask.reshape(b, v, t)
         origin = np.stack([origin.real, origin.imag], axis=1).astype(np.float64)
+        origin += self._recording_origin[self.recording[idx]]  # back to the recording frame
         batch = SceneBatch(
             hist=torch.from_numpy(hist.view(np.float32).reshape(b, v, h, 2)),
             hist_mask=torch.from_numpy(np.ascontiguousarray(mask[:, :, :h])),

@@ -39,12 +39,16 @@ from sammp_ext.data.cache import (
     CacheBuild,
     file_digest,
     read_manifest,
+    remove_stale_builds,
+    verify_files,
 )
+from sammp_ext.data.plausibility import DEFAULT_LIMITS, Limits, check_recording
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, build_scenes
 from sammp_ext.data.schema import Recording
 from sammp_ext.data.sources import iter_source, reader
 from sammp_ext.data.thinning import thin_recording
 from sammp_ext.errors import CacheError, ConfigError, DataError
+from sammp_ext.io import folder_lock
 
 RecordingsOrLoader = Iterable[Recording] | Callable[[], Iterable[Recording]]
 
@@ -57,6 +61,7 @@ class PrepareResult:
     skipped: bool
     message: str
     manifest: dict[str, Any]
+    warnings: tuple[str, ...] = ()  # implausible tracks found (data.plausibility)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -78,9 +83,14 @@ class PrepareResult:
         return "\n".join(lines)
 
 
-def source_files(sources: Sequence[str | Path]) -> list[tuple[Path, str]]:
+def source_files(
+    sources: Sequence[str | Path], exclude: str | Path | None = None
+) -> list[tuple[Path, str]]:
     """Every file of ``sources`` (files, or folders searched recursively, hidden entries
-    skipped) with its name relative to the source it came from, sorted."""
+    skipped) with its name relative to the source it came from, sorted. Files under
+    ``exclude`` (the cache being built, when it lies inside a source folder) are left out:
+    the output is no input."""
+    skip = Path(exclude).resolve() if exclude is not None else None
     files: list[tuple[Path, str]] = []
     for source in map(Path, sources):
         if source.is_file():
@@ -88,6 +98,8 @@ def source_files(sources: Sequence[str | Path]) -> list[tuple[Path, str]]:
         elif source.is_dir():
             for path in sorted(source.rglob("*")):
                 rel = path.relative_to(source)
+                if skip is not None and path.resolve().is_relative_to(skip):
+                    continue
                 if path.is_file() and not any(p.startswith(".") for p in rel.parts):
                     files.append((path, f"{source.name}/{rel.as_posix()}"))
         else:
@@ -95,8 +107,10 @@ def source_files(sources: Sequence[str | Path]) -> list[tuple[Path, str]]:
     return files
 
 
-def _describe_sources(sources: Sequence[str | Path], progress: bool) -> list[dict[str, Any]]:
-    files = source_files(sources)
+def _describe_sources(
+    sources: Sequence[str | Path], out: Path, progress: bool
+) -> list[dict[str, Any]]:
+    files = source_files(sources, exclude=out)
     described = []
     for path, name in tqdm(files, desc="hashing sources", unit="file", disable=not progress):
         described.append(
@@ -172,14 +186,18 @@ class _SplitStats:
 
 
 def _up_to_date(out: Path, wanted: str) -> dict[str, Any] | None:
-    """The existing manifest when ``out`` holds a complete cache with fingerprint ``wanted``."""
+    """The existing manifest when ``out`` holds a complete cache with fingerprint ``wanted``
+    whose files are all there with the sizes and checksums its manifest records."""
     if not (out / MANIFEST).is_file():
         return None
     try:
         manifest = read_manifest(out)
+        if manifest.get("fingerprint") != wanted or "files" not in manifest:
+            return None
+        verify_files(out, checksums=True)
     except CacheError:
         return None
-    return manifest if manifest.get("fingerprint") == wanted else None
+    return manifest
 
 
 def _check_out(out: Path) -> None:
@@ -202,6 +220,8 @@ def prepare(
     source_kind: str = "",
     source_options: Mapping[str, Any] | None = None,
     force: bool = False,
+    limits: Limits = DEFAULT_LIMITS,
+    strict: bool = False,
     progress: bool = True,
 ) -> PrepareResult:
     """Build the scene cache ``out`` from recordings (an iterable, or a loader called only
@@ -210,10 +230,33 @@ def prepare(
     ``sources``: the files or folders the recordings are read from; their sizes and
     content hashes go into the manifest and the fingerprint. With no sources the
     recordings themselves are hashed (they are materialised for that). ``source_kind``
-    and ``source_options`` (the reader and its options) enter the fingerprint too.
+    and ``source_options`` (the reader and its options) enter the fingerprint too. One build
+    at a time per cache folder: a second one fails with ``FolderLocked`` (``folder_lock``).
+    Every recording built is checked against ``limits`` (``check_recording``): findings come
+    back in ``PrepareResult.warnings``, or, with ``strict``, stop the build (``DataError``,
+    nothing written).
     """
     out = Path(out)
-    described = _describe_sources(sources, progress)
+    with folder_lock(out, "cache build"):
+        return _prepare(recordings, out, scenes, lanes, sources, source_kind, source_options,
+                        force, limits, strict, progress)  # fmt: skip
+
+
+def _prepare(
+    recordings: RecordingsOrLoader,
+    out: Path,
+    scenes: ScenesConfig,
+    lanes: LanesConfig,
+    sources: Sequence[str | Path],
+    source_kind: str,
+    source_options: Mapping[str, Any] | None,
+    force: bool,
+    limits: Limits,
+    strict: bool,
+    progress: bool,
+) -> PrepareResult:
+    remove_stale_builds(out)  # under the lock: whatever build folder is left, its job is dead
+    described = _describe_sources(sources, out, progress)
     if not sources:
         materialised = list(recordings() if callable(recordings) else recordings)
         recordings = materialised
@@ -248,6 +291,7 @@ def prepare(
     stats = {split: _SplitStats() for split in SPLITS}
     described_recordings = []
     names: set[str] = set()
+    warnings: list[str] = []
     items = iter(recordings() if callable(recordings) else recordings)
     with (
         CacheBuild(out) as build,
@@ -262,6 +306,14 @@ def prepare(
                     "expected unique recording names"
                 )
             names.add(recording.name)
+            found = check_recording(recording, limits).problems()
+            if found and strict:
+                raise DataError(
+                    "implausible tracks (prepare --strict): "
+                    + "; ".join(found)
+                    + "; fix the data, or raise data.max_speed_m_s / data.max_accel_m_s2"
+                )
+            warnings += found
             bar.set_postfix_str(recording.name)
             described_recordings.append(
                 _add_recording(build, len(names) - 1, recording, scenes, lanes, stats)
@@ -281,14 +333,14 @@ def prepare(
             "counts": dict(build.counts),
             "summary": {split: stats[split].as_dict() for split in SPLITS},
         }
-        build.commit(manifest)
+        manifest = build.commit(manifest)
     total = sum(manifest["counts"].values())
     message = (
         f"{out}: wrote {total} scenes from {len(described_recordings)} recordings "
         f"(train {manifest['counts']['train']}, val {manifest['counts']['val']}, "
         f"test {manifest['counts']['test']})"
     )
-    return PrepareResult(out, False, message, manifest)
+    return PrepareResult(out, False, message, manifest, tuple(warnings))
 
 
 def _add_recording(
@@ -311,19 +363,22 @@ def _add_recording(
         found = estimate_centerlines(x, y, built.lane, built.vehicle_id, built.frame)
         recording = dataclasses.replace(recording, centerlines=tuple(found))
     counts = lane_counts(recording, built, lanes)
-    build.add(index, recording, built, counts)
+    origin = build.add(index, recording, built, counts)
     vehicles = built.vehicles_per_scene()
     for code, split in enumerate(SPLITS):
         mask = built.split == code
         stats[split].add(vehicles[mask], counts[mask])
-    return _describe_recording(index, recording, built)
+    return _describe_recording(index, recording, built, origin)
 
 
-def _describe_recording(index: int, recording: Recording, built: RecordingScenes) -> dict[str, Any]:
+def _describe_recording(
+    index: int, recording: Recording, built: RecordingScenes, origin: list[float]
+) -> dict[str, Any]:
     frames = built.frame
     return {
         "index": index,
         "name": recording.name,
+        "origin": origin,
         "hz": recording.hz,
         "step": built.step,
         "rows": len(frames),
@@ -365,6 +420,7 @@ def prepare_from_config(
     out: str | Path | None = None,
     *,
     force: bool = False,
+    strict: bool = False,
     progress: bool = True,
 ) -> PrepareResult:
     """``prepare`` with the reader of ``config.data.source`` (``raw`` and ``out`` default to
@@ -392,6 +448,8 @@ def prepare_from_config(
         source_kind=kind,
         source_options=options,
         force=force,
+        limits=Limits(config.data.max_speed_m_s, config.data.max_accel_m_s2),
+        strict=strict,
         progress=progress,
     )
     resolved = config.replace(**{"data.raw": str(raw), "data.cache": str(out)})

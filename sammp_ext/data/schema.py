@@ -52,6 +52,7 @@ TRACKS_SCHEMA = pa.schema(
 )
 
 VEHICLE_CLASSES = ("car", "truck", "motorcycle", "unknown")
+MAX_COORDINATE_M = 4e7  # the Earth's circumference: any georeferenced frame fits in it
 
 
 @dataclass(frozen=True)
@@ -105,8 +106,9 @@ def make_tracks_table(
     """Build a canonical, validated, sorted tracks table from column arrays (metres).
 
     Validation, each failure a ``DataError`` naming ``source`` and the row:
-    non-finite positions, and two rows for the same (recording, vehicle, frame) with
-    different values. Exact duplicate rows are dropped. Unsorted rows are sorted by
+    non-finite positions, a negative vehicle id (the train / val / test split is by id,
+    from 0 up), and two rows for the same (recording, vehicle, frame) with different values.
+    Exact duplicate rows are dropped. Unsorted rows are sorted by
     (recording, vehicle_id, frame). ``row_numbers`` are the rows' numbers in the
     source file (1-based, for messages); by default their positions.
     ``lane_id`` may be a masked array or contain negative values for "unknown".
@@ -122,13 +124,20 @@ def make_tracks_table(
     frame = np.asarray(frame, dtype=np.int64)
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
+    if (vehicle_id < 0).any():
+        i = int(np.flatnonzero(vehicle_id < 0)[0])
+        raise DataError(
+            f"{source}: row {int(row_numbers[i])}: column 'vehicle_id' is {int(vehicle_id[i])}, "
+            "expected an id >= 0 (the splits are by id)"
+        )
     for name, col in (("x", x), ("y", y)):
-        bad = ~np.isfinite(col)
+        bad = ~(np.abs(col) <= MAX_COORDINATE_M)  # NaN fails too
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise DataError(
-                f"{source}: row {int(row_numbers[i])}: column {name!r} is {col[i]!r}, "
-                "expected a finite number"
+                f"{source}: row {int(row_numbers[i])}: column {name!r} is {float(col[i])!r} m, "
+                f"expected a finite coordinate within +-{MAX_COORDINATE_M:g} m (the size of "
+                "the Earth; in other units than the reader's?)"
             )
     if lane_id is None:
         lanes_arr = pa.nulls(n, pa.int32())
