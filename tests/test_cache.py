@@ -75,10 +75,11 @@ def test_round_trip(tmp_path: Path, source: Path) -> None:
         assert np.array_equal(mine["vehicle_id"].to_numpy(), rec.tracks["vehicle_id"].to_numpy())
         assert np.array_equal(mine["frame"].to_numpy(), rec.tracks["frame"].to_numpy())
         # float32 relative to the recording's origin, the rounded middle of its positions
-        x = rec.tracks["x"].to_numpy()
+        x, y = rec.tracks["x"].to_numpy(), rec.tracks["y"].to_numpy()
         x0, y0 = read_manifest(out)["recordings"][index]["origin"]
-        assert x0 == np.round((x.min() + x.max()) / 2)
+        assert (x0, y0) == (np.round((x.min() + x.max()) / 2), np.round((y.min() + y.max()) / 2))
         assert np.array_equal(mine["x"].to_numpy(), (x - x0).astype(np.float32))
+        assert np.array_equal(mine["y"].to_numpy(), (y - y0).astype(np.float32))
         assert np.array_equal(mine["lane"].to_numpy(), b.lane)
 
     for code, split in enumerate(SPLITS):
