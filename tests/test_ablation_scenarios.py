@@ -19,26 +19,10 @@ from sammp_ext.config import LanesConfig, ScenesConfig
 from sammp_ext.data.prepare import prepare
 from sammp_ext.errors import ConfigError
 from tests.synthetic_tracks import driving
+from tests.test_ablation import BASE  # the same small model and training
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-BASE = """\
-[data]
-source = "sumo"
-cache = "{cache}"
-
-[model]
-feature_size = 16
-heads = 2
-decoder_hidden = 16
-n_mix = 2
-
-[train]
-epochs = 1
-batch_size = 16
-max_batches_per_epoch = 2
-max_val_batches = 1
-"""
 
 FILE = """\
 description = "two roads"
