@@ -45,8 +45,9 @@ def test_pruned_chains_and_ot_drop_the_light_far_component() -> None:
         assert len(full.probability) == 3 and len(pruned.probability) == 2
         np.testing.assert_allclose(pruned.probability, [0.55 / 0.993, 0.443 / 0.993])
         assert np.abs(pruned.positions[..., 0]).max() <= 3.5
-    ot = track_modes_batch(mix, progress=False)
-    ot_pruned = track_modes_batch(mix, TrackingParams(min_weight=0.01), progress=False)
+    ot = track_modes_batch(mix, TrackingParams(min_weight=0.0), progress=False)
+    ot_pruned = track_modes_batch(mix, progress=False)  # the default prunes below 0.02
     assert len(ot.probability) == 3 and len(ot_pruned.probability) == 2
     assert np.abs(ot_pruned.positions[..., 0]).max() < 3.6
     np.testing.assert_allclose(ot_pruned.probability.sum(), 1.0)
+    assert TrackingParams().min_weight == 0.02

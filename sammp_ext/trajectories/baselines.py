@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from sammp_ext.trajectories.gaussians import full2, pairwise_w2_squared
-from sammp_ext.trajectories.mixture import Mixtures, prune_components, validate_mixtures
+from sammp_ext.trajectories.mixture import Mixtures, validate_mixtures
 from sammp_ext.trajectories.tracking import TrajectoryBatch
 
 Baseline = Literal["index", "greedy", "hungarian"]
@@ -71,9 +71,9 @@ def track_baseline(
     mixtures: np.ndarray, method: Baseline, weight_tol: float = 1e-4, min_weight: float = 0.0
 ) -> TrajectoryBatch:
     """M chained trajectories per agent from mixtures ``(N, T, M, 6)``; with ``min_weight``,
-    the components below it are pruned first (``prune_components``) and the chains that end
+    the components below it are pruned first (``prune_weights``) and the chains that end
     on a pruned component (probability 0) are left out."""
-    mx = validate_mixtures(prune_components(mixtures, min_weight), weight_tol)
+    mx = validate_mixtures(mixtures, weight_tol).pruned(min_weight)
     n, t, m = mx.shape
     succ = _successors(mx, method)
     chain = np.empty((n, t, m), dtype=np.intp)  # component of chain k at step t

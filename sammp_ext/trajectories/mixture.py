@@ -36,6 +36,12 @@ class Mixtures:
         n, t, m = self.weights.shape
         return n, t, m
 
+    def pruned(self, min_weight: float) -> Mixtures:
+        """The same with light components dropped (``prune_weights``)."""
+        if min_weight <= 0:
+            return self
+        return Mixtures(self.means, self.covs, prune_weights(self.weights, min_weight))
+
 
 def _where(index: tuple[int, ...], agent_offset: int) -> str:
     agent, step, comp = index[:3]
@@ -103,20 +109,24 @@ def to_mixture_array(means: np.ndarray, covs: np.ndarray, weights: np.ndarray) -
     )
 
 
-def prune_components(mixtures: np.ndarray, min_weight: float) -> np.ndarray:
-    """``(..., T, M, 6)`` mixtures with every component whose weight at a step is below
-    ``min_weight`` given weight 0 there, and the rest renormalised (the heaviest component of
-    a step is always kept). A copy; ``min_weight <= 0`` returns the input unchanged.
+def prune_weights(weights: np.ndarray, min_weight: float) -> np.ndarray:
+    """``(..., M)`` weights with those below ``min_weight`` set to 0 and the rest renormalised
+    (the heaviest of each row is always kept).
 
     A decoder keeps spending some of its M components on futures it gives almost no weight;
     nothing in the loss holds their means near the road, so they drift (docs/trajectories.md).
     """
+    heaviest = weights == weights.max(axis=-1, keepdims=True)
+    kept = np.where((weights >= min_weight) | heaviest, weights, 0.0)
+    return kept / kept.sum(axis=-1, keepdims=True)
+
+
+def prune_components(mixtures: np.ndarray, min_weight: float) -> np.ndarray:
+    """``(..., T, M, 6)`` mixtures with ``prune_weights`` applied to their weights (a copy;
+    ``min_weight <= 0`` returns the input unchanged)."""
     arr = np.asarray(mixtures)
     if min_weight <= 0:
         return arr
-    weight = arr[..., 5]
-    heaviest = weight == weight.max(axis=-1, keepdims=True)
-    kept = np.where((weight >= min_weight) | heaviest, weight, 0.0)
     out = arr.astype(np.float64, copy=True)
-    out[..., 5] = kept / kept.sum(axis=-1, keepdims=True)
+    out[..., 5] = prune_weights(out[..., 5], min_weight)
     return out

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from sammp_ext.errors import DataError
 from sammp_ext.trajectories.gaussians import full2, mccann, packed2
-from sammp_ext.trajectories.mixture import Mixtures, prune_components, validate_mixtures
+from sammp_ext.trajectories.mixture import Mixtures, validate_mixtures
 from sammp_ext.trajectories.modes import ModeParams, mixture_terms, pair_midpoints
 from sammp_ext.trajectories.plan import Solver, StepPlans, step_plans
 from sammp_ext.trajectories.track_kernel import track_agents
@@ -62,7 +62,7 @@ class TrackingParams:
     merge_tol: float = 0.05  # end points closer than this are one mode
     hessian_rtol: float = 1e-9  # negative-definiteness margin of the Hessian test (relative)
     weight_tol: float = 1e-4  # tolerance on the weights summing to 1 (they are renormalised)
-    min_weight: float = 0.0  # components lighter than this at a step are dropped first
+    min_weight: float = 0.02  # components lighter than this at a step are dropped first
     chunk: int = 512  # agents processed together (memory ~ 0.04 MB per agent)
 
     def __post_init__(self) -> None:
@@ -250,9 +250,7 @@ def track_modes_batch(
     if len(arr) == 0:
         return _empty(arr.shape)
     chunks = [
-        validate_mixtures(
-            prune_components(arr[s : s + params.chunk], params.min_weight), params.weight_tol, s
-        )
+        validate_mixtures(arr[s : s + params.chunk], params.weight_tol, s).pruned(params.min_weight)
         for s in range(0, len(arr), params.chunk)
     ]
     bar = tqdm(total=len(arr), desc="tracking", unit="agent", disable=not progress)
