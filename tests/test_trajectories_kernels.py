@@ -17,8 +17,9 @@ FIELDS = ("agent", "probability", "positions", "covariances", "components", "mem
 
 def reference_track(mixtures: np.ndarray, params: TrackingParams) -> dict[str, np.ndarray]:
     """Modes of all steps at once (the previous step's first modes as extra seeds), then the
-    mode plan summed with bincount and the trace back vectorised over agents."""
-    mx = validate_mixtures(mixtures)
+    mode plan summed with bincount and the trace back vectorised over agents; the light
+    components pruned first, as ``params.min_weight`` says."""
+    mx = validate_mixtures(mixtures).pruned(params.min_weight)
     n, t_len, m = mx.shape
     plans = step_plans(
         mx.means, mx.covs, mx.weights, params.gate_lateral, params.gate_longitudinal,
@@ -92,6 +93,7 @@ CASES = {
     "plain fixed point": {"mode_accelerate": False},
     "few iterations": {"mode_max_iter": 4},
     "no gate": {"gate_lateral": None, "merge_tol": 0.3},
+    "no pruning": {"min_weight": 0.0},
 }
 
 
