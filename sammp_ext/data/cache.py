@@ -365,12 +365,16 @@ def describe_files(cache_dir: Path) -> dict[str, dict[str, Any]]:
     }
 
 
-def verify_files(cache_dir: str | Path, *, checksums: bool = False) -> None:
+def verify_files(
+    cache_dir: str | Path, *, checksums: bool = False, manifest: Mapping[str, Any] | None = None
+) -> None:
     """``CacheError`` naming the first data file of the cache that is missing, of another
     size than its manifest records, or (with ``checksums``) of another content. Sizes are a
-    cheap check that every reader makes on opening; checksums read every byte."""
+    cheap check that every reader makes on opening; checksums read every byte. ``manifest``:
+    the cache's, when the caller has read it already."""
     cache_dir = Path(cache_dir)
-    manifest = read_manifest(cache_dir)
+    if manifest is None:
+        manifest = read_manifest(cache_dir)
     files = manifest.get("files")
     if files is None:  # a cache from before the manifest listed its files
         return

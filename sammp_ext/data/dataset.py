@@ -134,7 +134,8 @@ class SceneDataset(Dataset[SceneBatch]):
         self.cache_dir = Path(cache_dir)
         self.split = split
         self.manifest = read_manifest(self.cache_dir)
-        verify_files(self.cache_dir)  # sizes: a truncated or replaced file fails here, named
+        # sizes: a truncated or replaced file fails here, named
+        verify_files(self.cache_dir, manifest=self.manifest)
         protocol = self.manifest["protocol"]
         self.scenes_config = ScenesConfig(**protocol["scenes"])
         self.lanes_config = lanes_config or LanesConfig(**protocol["lanes"])

@@ -194,7 +194,7 @@ def _up_to_date(out: Path, wanted: str) -> dict[str, Any] | None:
         manifest = read_manifest(out)
         if manifest.get("fingerprint") != wanted or "files" not in manifest:
             return None
-        verify_files(out, checksums=True)
+        verify_files(out, checksums=True, manifest=manifest)
     except CacheError:
         return None
     return manifest
