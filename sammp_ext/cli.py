@@ -37,8 +37,6 @@ COUNT = _number(int, ">= 1", lambda v: v >= 1)
 INDEX = _number(int, ">= 0", lambda v: v >= 0)
 POSITIVE = _number(float, "> 0", lambda v: 0 < v < float("inf"))
 
-Handler = Callable[[argparse.Namespace], int]
-
 
 def _add_config_args(p: argparse.ArgumentParser, *, required: bool = False) -> None:
     p.add_argument(
@@ -339,7 +337,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _config_reference(args: argparse.Namespace) -> int:
-    from sammp_ext.config import atomic_write_text, config_reference
+    from sammp_ext.config import config_reference
+    from sammp_ext.io import atomic_write_text
 
     text = config_reference()
     if args.out is None:

@@ -12,8 +12,6 @@ docs/forecasting.md.
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,6 +33,7 @@ from sammp_ext.data.schema import make_tracks_table
 from sammp_ext.data.sources import read_source
 from sammp_ext.data.sources._parse import numeric_column
 from sammp_ext.errors import DataError
+from sammp_ext.io import atomic_path
 from sammp_ext.track import TRACK_SCHEMA, TrackedBatch, track_batch, tracked_rows
 from sammp_ext.training.checkpoint import load_model
 from sammp_ext.training.objective import forward
@@ -94,16 +93,8 @@ class Forecast:
 def write_forecast(forecast: Forecast, out: str | Path) -> Path:
     """Write ``forecast.table()`` to ``out`` (parquet, zstd, atomically); returns the path."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-    os.close(fd)
-    try:
+    with atomic_path(out) as tmp:
         pq.write_table(forecast.table(), tmp, compression="zstd")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return out
 
 

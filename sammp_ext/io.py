@@ -1,4 +1,5 @@
-"""File helpers: atomic writes, and the freshness test of the jobs that reuse what is done."""
+"""File helpers: atomic writes (the library's only ones), the freshness test of the jobs that
+reuse what is done, folder checks and folder locks."""
 
 from __future__ import annotations
 
@@ -12,20 +13,36 @@ from pathlib import Path
 from sammp_ext.errors import FolderLocked, SammpError
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename: a reader (or a kill)
-    sees the old file or the new one, never half of one."""
+@contextmanager
+def atomic_path(path: str | Path, *, sync: bool = False, suffix: str = "") -> Iterator[Path]:
+    """A temporary path beside ``path`` for the block to write; renamed to ``path`` when the
+    block ends, removed if it raises. A reader (or a kill) sees the old file or the new one,
+    never half of one. ``sync`` flushes the file to disk before the rename (checkpoints);
+    ``suffix`` ends the temporary name (for programs that pick a format by extension)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
     try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600 files; outputs are meant to be shared
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        yield tmp
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; outputs are meant to be shared
+        if sync:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (``atomic_path``)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

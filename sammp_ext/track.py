@@ -9,8 +9,6 @@ origin).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from torch import Tensor
 
 from sammp_ext.agreement import check_run_on_cache
 from sammp_ext.data.dataset import SceneBatch, SceneDataset, iter_batches
+from sammp_ext.io import atomic_path
 from sammp_ext.training.checkpoint import load_model
 from sammp_ext.training.distributed import resolve_device
 from sammp_ext.training.objective import forward
@@ -129,20 +128,12 @@ def track_split(
     dataset = SceneDataset(cache, split, lanes=config.model.lanes, lanes_config=config.lanes)
     rate_hz = dataset.scenes_config.rate_hz
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-    os.close(fd)
-    try:
-        with pq.ParquetWriter(tmp, TRACK_SCHEMA, compression="zstd") as writer, torch.no_grad():
+    with atomic_path(out) as tmp, torch.no_grad():
+        with pq.ParquetWriter(tmp, TRACK_SCHEMA, compression="zstd") as writer:
             for batch in iter_batches(
                 dataset, batch_size, limit=max_batches, progress=progress, desc=f"tracking {split}"
             ):
                 mixture = forward(model, batch.to(torch_device))
                 tracked = track_batch(mixture, batch.agent_mask, params)
                 writer.write_table(tracked_rows(tracked, batch, rate_hz))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return out

@@ -31,6 +31,7 @@ from scipy.optimize import minimize
 from torch import Tensor
 
 from sammp_ext.errors import DataError
+from sammp_ext.models.mixture import N_PARAMS, SIGMA, WEIGHT
 
 # Bounds of the fitted log parameters: wide enough for any road traffic in metres.
 _LOG_Q_BOUNDS = (np.log(1e-6), np.log(1e3))
@@ -107,12 +108,12 @@ class CVKalman:
         hist_np = to_numpy("hist").reshape(B * V, H, 2).astype(np.float64)
         hist_mask = to_numpy("hist_mask").reshape(B * V, H)
         rows = to_numpy("agent_mask").reshape(B * V) & hist_mask.any(axis=1)
-        out = np.zeros((B * V, n_pred, 1, 6))
-        out[..., 2:4] = 1.0
-        out[..., 5] = 1.0
+        out = np.zeros((B * V, n_pred, 1, N_PARAMS))
+        out[..., SIGMA] = 1.0
+        out[..., WEIGHT] = 1.0
         if rows.any():
             out[rows] = self.predict(hist_np[rows], hist_mask[rows], n_pred)
-        return torch.from_numpy(out.reshape(B, V, n_pred, 1, 6)).to(hist.device, hist.dtype)
+        return torch.from_numpy(out.reshape(B, V, n_pred, 1, N_PARAMS)).to(hist.device, hist.dtype)
 
 
 def _check_history(hist: np.ndarray, hist_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

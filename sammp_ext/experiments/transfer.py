@@ -33,9 +33,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sammp_ext.config import Config, atomic_write_text, load_config, read_toml
+from sammp_ext.config import Config, load_config, read_toml
 from sammp_ext.errors import ConfigError
-from sammp_ext.io import up_to_date
+from sammp_ext.io import atomic_write_text, up_to_date
 from sammp_ext.metrics.intervals import SeedInterval, seed_interval
 
 REGIMES = ("sim", "real", "sim2real")

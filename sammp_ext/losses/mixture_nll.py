@@ -17,30 +17,12 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from sammp_ext.errors import ConfigError
+from sammp_ext.models.mixture import check_shapes, unpack
+
 LOG_2PI = math.log(2.0 * math.pi)
 
 Reduction = Literal["mean", "sum", "none"]
-
-
-def check_mixture_shapes(mixture: Tensor, target: Tensor, mask: Tensor | None) -> None:
-    """Raise a ValueError unless mixture is ``(..., T, M, 6)``, target ``(..., T, 2)`` and
-    mask (when given) a bool ``(..., T)`` with the same leading shape."""
-    if mixture.dim() < 3 or mixture.shape[-1] != 6:
-        raise ValueError(f"mixture: expected shape (..., T, M, 6), got {tuple(mixture.shape)}")
-    lead = tuple(mixture.shape[:-2])
-    if tuple(target.shape) != (*lead, 2):
-        raise ValueError(
-            f"target: expected shape {(*lead, 2)} to match mixture {tuple(mixture.shape)}, "
-            f"got {tuple(target.shape)}"
-        )
-    if mask is not None:
-        if tuple(mask.shape) != lead:
-            raise ValueError(
-                f"mask: expected shape {lead} to match mixture {tuple(mixture.shape)}, "
-                f"got {tuple(mask.shape)}"
-            )
-        if mask.dtype != torch.bool:
-            raise ValueError(f"mask: expected dtype torch.bool, got {mask.dtype}")
 
 
 def mixture_nll(
@@ -68,25 +50,26 @@ def mixture_nll(
             sum over valid entries; ``"mean"`` that sum over the number of valid entries
             (the training loss: every valid (agent, step) counts once; 0 when none).
     """
-    check_mixture_shapes(mixture, target, mask)
+    check_shapes(mixture, target, mask)
     if not sigma_min > 0:
-        raise ValueError(f"sigma_min: expected > 0, got {sigma_min}")
+        raise ConfigError(f"sigma_min: expected > 0, got {sigma_min}")
     if not 0 < rho_eps < 1:
-        raise ValueError(f"rho_eps: expected in (0, 1), got {rho_eps}")
+        raise ConfigError(f"rho_eps: expected in (0, 1), got {rho_eps}")
     if reduction not in ("mean", "sum", "none"):
-        raise ValueError(f"reduction: expected 'mean', 'sum' or 'none', got {reduction!r}")
+        raise ConfigError(f"reduction: expected 'mean', 'sum' or 'none', got {reduction!r}")
     if mask is not None:
         target = torch.where(mask[..., None], target, torch.zeros_like(target))
-    d = target.unsqueeze(-2) - mixture[..., :2]  # (..., T, M, 2)
-    sx = mixture[..., 2].clamp_min(sigma_min)
-    sy = mixture[..., 3].clamp_min(sigma_min)
-    rho = mixture[..., 4].clamp(-1.0 + rho_eps, 1.0 - rho_eps)
+    parts = unpack(mixture)
+    d = target.unsqueeze(-2) - parts.mean  # (..., T, M, 2)
+    sx = parts.sigma[..., 0].clamp_min(sigma_min)
+    sy = parts.sigma[..., 1].clamp_min(sigma_min)
+    rho = parts.rho.clamp(-1.0 + rho_eps, 1.0 - rho_eps)
     zx, zy = d[..., 0] / sx, d[..., 1] / sy
     one_minus_rho2 = (1.0 - rho) * (1.0 + rho)
     # The paper's quadratic form as a sum of squares, so rounding cannot make it negative.
     quad = (zx - rho * zy).square() / one_minus_rho2 + zy.square()
     nll_m = 0.5 * quad + LOG_2PI + torch.log(sx) + torch.log(sy) + 0.5 * torch.log(one_minus_rho2)
-    weight = mixture[..., 5]
+    weight = parts.weight
     log_w = torch.log(weight.clamp_min(torch.finfo(weight.dtype).tiny))
     nll = -torch.logsumexp(log_w - nll_m, dim=-1)  # (..., T)
     if mask is not None:

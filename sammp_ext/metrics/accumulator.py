@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from sammp_ext.losses.mixture_nll import check_mixture_shapes, mixture_nll
+from sammp_ext.losses.mixture_nll import mixture_nll
 from sammp_ext.metrics.bootstrap import bootstrap_ratio_interval
 from sammp_ext.metrics.horizons import PAPER_HORIZONS_S, horizon_steps
 from sammp_ext.metrics.indicators import (
@@ -19,6 +19,7 @@ from sammp_ext.metrics.indicators import (
     most_probable_error,
 )
 from sammp_ext.metrics.most_probable import Rule
+from sammp_ext.models.mixture import check_shapes
 
 GROUPS = ("ego", "all")
 _SUMS = ("sq_err", "err", "miss", "nll")
@@ -87,7 +88,7 @@ class MetricAccumulator:
         ego_index = torch.as_tensor(ego_index, device=agent_mask.device)
         if mixture.dim() != 5:
             raise ValueError(f"mixture: expected shape (B, V, T, M, 6), got {tuple(mixture.shape)}")
-        check_mixture_shapes(mixture, fut, fut_mask)
+        check_shapes(mixture, fut, fut_mask)
         B, V, T = mixture.shape[:3]
         if tuple(agent_mask.shape) != (B, V) or agent_mask.dtype != torch.bool:
             raise ValueError(

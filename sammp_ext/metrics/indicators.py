@@ -19,8 +19,9 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from sammp_ext.losses.mixture_nll import check_mixture_shapes, mixture_nll
+from sammp_ext.losses.mixture_nll import mixture_nll
 from sammp_ext.metrics.most_probable import Rule, most_probable
+from sammp_ext.models.mixture import check_shapes
 
 
 def most_probable_error(
@@ -56,7 +57,7 @@ def _step_mean(values: Tensor, mask: Tensor, steps: Sequence[int]) -> Tensor:
 
 
 def _check(mixture: Tensor, fut: Tensor, mask: Tensor, steps: Sequence[int]) -> None:
-    check_mixture_shapes(mixture, fut, mask)
+    check_shapes(mixture, fut, mask)
     T = mixture.shape[-3]
     bad = [k for k in steps if not 0 <= k < T]
     if bad:

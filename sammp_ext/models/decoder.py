@@ -7,7 +7,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from sammp_ext.models.mixture import N_PARAMS, RHO_LIMIT
+from sammp_ext.models.mixture import MEAN, N_PARAMS, RHO, RHO_LIMIT, SIGMA, WEIGHT
 
 MeanMode = Literal["cumsum", "direct"]
 
@@ -66,13 +66,13 @@ class MixtureDecoder(nn.Module):
         """``(T, ..., D)`` time-major features; ``origin`` and ``velocity`` (per step, None = 0)
         broadcastable to ``(..., 2)`` [m] -> ``(T, ..., M, 6)`` [m]."""
         o = self.out(self.hidden(x)).unflatten(-1, (self.n_mix, N_PARAMS))
-        offset = o[..., 0:2] if self.means == "direct" else torch.cumsum(o[..., 0:2], dim=0)
+        offset = o[..., MEAN] if self.means == "direct" else torch.cumsum(o[..., MEAN], dim=0)
         prior = origin.unsqueeze(-2)
         if velocity is not None:
             steps = torch.arange(1, x.shape[0] + 1, dtype=x.dtype, device=x.device)
             prior = prior + steps.view(-1, *[1] * (offset.ndim - 1)) * velocity.unsqueeze(-2)
         mean = prior + offset * self.scale_m
-        sigma = (torch.exp(0.5 * o[..., 2:4]) * self.scale_m).clamp_min(self.sigma_min)
-        rho = torch.tanh(o[..., 4:5]) * RHO_LIMIT
-        weight = torch.softmax(o[..., 5:6], dim=-2)
+        sigma = (torch.exp(0.5 * o[..., SIGMA]) * self.scale_m).clamp_min(self.sigma_min)
+        rho = torch.tanh(o[..., RHO : RHO + 1]) * RHO_LIMIT
+        weight = torch.softmax(o[..., WEIGHT : WEIGHT + 1], dim=-2)
         return torch.cat([mean, sigma, rho, weight], dim=-1)

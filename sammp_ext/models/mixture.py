@@ -1,14 +1,6 @@
-"""The project's canonical mixture format: a tensor ``(..., T, M, 6)``.
-
-Axis -2 indexes the ``M`` Gaussian components, axis -3 the ``T`` forecast steps (any leading
-axes, usually ``(B, V)``: scene and vehicle). The last axis holds, in this order,
-
-    [mu_x, mu_y, sigma_x, sigma_y, rho, weight]
-
-in metres, in the batch's ego-centred frame: means ``mu``, standard deviations ``sigma > 0``,
-correlation ``|rho| < 1`` (at most ``RHO_LIMIT``) and the component weight; the weights of one
-vehicle and step sum to 1. Component ``m`` at step ``k`` and at step ``k + 1`` come from the same
-decoder output slot, but the paper gives them no identity over time.
+"""The mixture format's torch side: named views, invariants and shape checks of a
+``(..., T, M, 6)`` tensor. The format itself (field order, slices, ``RHO_LIMIT``) is defined
+in ``sammp_ext.mixture``, which numpy code reads without torch.
 """
 
 from __future__ import annotations
@@ -18,14 +10,23 @@ from typing import NamedTuple
 import torch
 
 from sammp_ext.errors import DataError
+from sammp_ext.mixture import (
+    MEAN,
+    MU_X,
+    MU_Y,
+    N_PARAMS,
+    RHO,
+    RHO_LIMIT,
+    SIGMA,
+    SIGMA_X,
+    SIGMA_Y,
+    WEIGHT,
+)
 
-MU_X, MU_Y, SIGMA_X, SIGMA_Y, RHO, WEIGHT = range(6)
-N_PARAMS = 6
-MEAN = slice(MU_X, MU_Y + 1)
-SIGMA = slice(SIGMA_X, SIGMA_Y + 1)
-
-# tanh saturates to exactly 1.0 in float32; this factor keeps 1 - rho**2 >= ~2e-6 > 0.
-RHO_LIMIT = 1.0 - 1e-6
+__all__ = [
+    "MEAN", "MU_X", "MU_Y", "N_PARAMS", "RHO", "RHO_LIMIT", "SIGMA", "SIGMA_X", "SIGMA_Y",
+    "WEIGHT", "Mixture", "check_shapes", "unpack", "validate",
+]  # fmt: skip
 
 
 class Mixture(NamedTuple):
@@ -42,6 +43,27 @@ def unpack(mixture: torch.Tensor) -> Mixture:
     if mixture.ndim < 3 or mixture.shape[-1] != N_PARAMS:
         raise DataError(f"mixture: expected shape (..., T, M, 6), got {tuple(mixture.shape)}")
     return Mixture(mixture[..., MEAN], mixture[..., SIGMA], mixture[..., RHO], mixture[..., WEIGHT])
+
+
+def check_shapes(mixture: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None) -> None:
+    """Raise ``DataError`` unless ``mixture`` is ``(..., T, M, 6)``, ``target`` ``(..., T, 2)``
+    and ``mask`` (when given) a bool ``(..., T)`` with the same leading shape."""
+    if mixture.dim() < 3 or mixture.shape[-1] != N_PARAMS:
+        raise DataError(f"mixture: expected shape (..., T, M, 6), got {tuple(mixture.shape)}")
+    lead = tuple(mixture.shape[:-2])
+    if tuple(target.shape) != (*lead, 2):
+        raise DataError(
+            f"target: expected shape {(*lead, 2)} to match mixture {tuple(mixture.shape)}, "
+            f"got {tuple(target.shape)}"
+        )
+    if mask is not None:
+        if tuple(mask.shape) != lead:
+            raise DataError(
+                f"mask: expected shape {lead} to match mixture {tuple(mixture.shape)}, "
+                f"got {tuple(mask.shape)}"
+            )
+        if mask.dtype != torch.bool:
+            raise DataError(f"mask: expected dtype torch.bool, got {mask.dtype}")
 
 
 def validate(mixture: torch.Tensor, *, atol: float = 1e-5) -> None:

@@ -30,8 +30,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from sammp_ext.config import Config, DataConfig, SimulationConfig, atomic_write_text, dumps
+from sammp_ext.config import Config, DataConfig, SimulationConfig, dumps
 from sammp_ext.errors import ConfigError, SammpError
+from sammp_ext.io import atomic_write_text
 from sammp_ext.simulation.binaries import SumoError
 from sammp_ext.simulation.simulate import check_config, simulate
 

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from lanes.sumo_net import LANE_ID_PARAM
+from sammp_ext.io import atomic_path
 from sammp_ext.simulation.binaries import SumoError, find_binary, sumo_env
 from sammp_ext.simulation.scenarios import Scenario
 from sammp_ext.simulation.xml_files import write_xml
@@ -61,22 +61,20 @@ def build_network(scenario: Scenario, out: Path) -> Path:
     for kind, root in plain_xml(scenario).items():
         files[kind] = write_xml(root, out / f"network.{kind}.xml")
     net = out / NET_FILE
-    tmp = out / f".{NET_FILE}.tmp.net.xml"
-    cmd = [
-        str(find_binary("netconvert")),
-        "--node-files", str(files["nod"]),
-        "--edge-files", str(files["edg"]),
-        "--connection-files", str(files["con"]),
-        "--output-file", str(tmp),
-        "--offset.disable-normalization", "true",  # network frame = scenario frame
-        "--no-turnarounds", "true",
-    ]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env(), check=False)
-    if done.returncode != 0 or not tmp.is_file():
-        tmp.unlink(missing_ok=True)
-        raise SumoError(
-            f"netconvert failed for scenario {scenario.name!r} (exit {done.returncode}): "
-            f"{(done.stderr or done.stdout)[-2000:]}"
-        )
-    os.replace(tmp, net)
+    with atomic_path(net, suffix=".net.xml") as tmp:  # netconvert reads the format from it
+        cmd = [
+            str(find_binary("netconvert")),
+            "--node-files", str(files["nod"]),
+            "--edge-files", str(files["edg"]),
+            "--connection-files", str(files["con"]),
+            "--output-file", str(tmp),
+            "--offset.disable-normalization", "true",  # network frame = scenario frame
+            "--no-turnarounds", "true",
+        ]  # fmt: skip
+        done = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env(), check=False)
+        if done.returncode != 0 or tmp.stat().st_size == 0:
+            raise SumoError(
+                f"netconvert failed for scenario {scenario.name!r} (exit {done.returncode}): "
+                f"{(done.stderr or done.stdout)[-2000:]}"
+            )
     return net

@@ -19,6 +19,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from sammp_ext.config import SimulationConfig
+from sammp_ext.io import atomic_path
 from sammp_ext.simulation.binaries import SumoError, find_binary, sumo_env
 
 STEP_S = 0.1
@@ -68,8 +69,21 @@ def run_sumo(
     net: Path, routes: Path, config: SimulationConfig, out: Path, *, progress: bool = True
 ) -> Path:
     """Run SUMO in ``out``; return ``out/fcd.parquet`` (written through a temporary name)."""
-    tmp = f".{FCD_FILE}.tmp.parquet"  # SUMO picks the output format from the extension
-    args = sumo_arguments(net.name, routes.name, tmp, config)
+    # SUMO picks the output format from the extension
+    with atomic_path(out / FCD_FILE, suffix=".parquet") as tmp:
+        returncode = _sumo_with_progress(net, routes, tmp.name, config, out, progress)
+        if returncode != 0 or tmp.stat().st_size == 0:
+            raise SumoError(
+                f"sumo failed in {out} (exit {returncode}); {LOG_FILE}:\n{_log_tail(out)}"
+            )
+    return out / FCD_FILE
+
+
+def _sumo_with_progress(
+    net: Path, routes: Path, fcd_name: str, config: SimulationConfig, out: Path, progress: bool
+) -> int:
+    """SUMO's exit status, its simulated seconds shown on a progress bar."""
+    args = sumo_arguments(net.name, routes.name, fcd_name, config)
     # SUMO's step log comes through a pipe in 4 kB blocks (~45 lines): log every second.
     args += ["--step-log.period", "10"] if progress else ["--no-step-log", "true"]
     total = end_time(config)
@@ -96,11 +110,7 @@ def run_sumo(
                 bar.update(min(round(float(steps[-1])), bar.total) - bar.n)
         returncode = proc.wait()
         bar.update(bar.total - bar.n)
-    if returncode != 0 or not (out / tmp).is_file():
-        (out / tmp).unlink(missing_ok=True)
-        raise SumoError(f"sumo failed in {out} (exit {returncode}); {LOG_FILE}:\n{_log_tail(out)}")
-    os.replace(out / tmp, out / FCD_FILE)
-    return out / FCD_FILE
+    return returncode
 
 
 def read_statistics(out: Path) -> dict[str, dict[str, float]]:

@@ -21,9 +21,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from sammp_ext.config import SimulationConfig, atomic_write_text
+from sammp_ext.config import SimulationConfig
 from sammp_ext.errors import ConfigError
-from sammp_ext.io import check_folder_path
+from sammp_ext.io import atomic_write_text, check_folder_path
 from sammp_ext.simulation.binaries import sumo_version
 from sammp_ext.simulation.demand import ROUTES_FILE, VEHICLE_TYPES, write_routes
 from sammp_ext.simulation.network import NET_FILE, build_network

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
+
+from sammp_ext.io import atomic_path
 
 
 def write_xml(root: ET.Element, path: Path) -> Path:
     """Write ``root`` indented to ``path`` through a temporary file and a rename."""
     ET.indent(root)
-    tmp = path.with_name(f".{path.name}.tmp")
-    ET.ElementTree(root).write(tmp, encoding="UTF-8", xml_declaration=True)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        ET.ElementTree(root).write(tmp, encoding="UTF-8", xml_declaration=True)
     return path

@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from sammp_ext.config import Config, atomic_write_text, write_config
+from sammp_ext.config import Config, write_config
 from sammp_ext.errors import ConfigError
+from sammp_ext.io import atomic_write_text
 from sammp_ext.stats.compare import compare_stats
 from sammp_ext.stats.load import load_recordings_for_stats
 from sammp_ext.stats.traffic import (

@@ -8,9 +8,7 @@ resume from either). ``load_model`` rebuilds a trained model for evaluation or p
 
 from __future__ import annotations
 
-import os
 import pickle
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +18,7 @@ from torch import nn
 
 from sammp_ext.config import Config, ModelConfig, from_dict, to_dict
 from sammp_ext.errors import SammpError
+from sammp_ext.io import atomic_path
 from sammp_ext.models import model_for
 
 FORMAT = "sammp-ext-checkpoint"
@@ -112,17 +111,8 @@ def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
     """Write ``checkpoint`` to ``path`` through a synced temporary file and a rename, so that
     a kill at any moment leaves the previous file or the new one, never a torn one."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(checkpoint.payload(), fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, sync=True) as tmp:
+        torch.save(checkpoint.payload(), tmp)
     return path
 
 

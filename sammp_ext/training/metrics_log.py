@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from sammp_ext.config import atomic_write_text
+from sammp_ext.io import atomic_write_text
 
 METRICS = "metrics.jsonl"
 

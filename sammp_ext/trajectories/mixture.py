@@ -1,10 +1,10 @@
-"""The canonical mixture array, its validation, and its split into means, covariances, weights.
+"""Mixtures as numpy arrays for trajectory extraction: validated, split into means,
+covariances and weights, and pruned.
 
-A forecast is an array ``(..., T, M, 6)`` whose last axis is
-``[mu_x, mu_y, sigma_x, sigma_y, rho, weight]`` (metres; the weights of one step sum to 1
-over the M components). Covariances are stored as their three distinct entries
-``(s_xx, s_xy, s_yy)`` on a last axis of size 3, which keeps every 2x2 formula a few
-elementwise operations.
+The format is the library's one mixture format, defined in ``sammp_ext.mixture``:
+``(..., T, M, 6)``, last axis ``[mu_x, mu_y, sigma_x, sigma_y, rho, weight]``. Covariances
+are stored as their three distinct entries ``(s_xx, s_xy, s_yy)`` on a last axis of size 3,
+which keeps every 2x2 formula a few elementwise operations.
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sammp_ext.errors import DataError
-
-FIELDS = ("mu_x", "mu_y", "sigma_x", "sigma_y", "rho", "weight")
+from sammp_ext.mixture import FIELDS, MEAN, N_PARAMS, RHO, SIGMA, SIGMA_X, SIGMA_Y, WEIGHT
 
 
 @dataclass(frozen=True)
@@ -61,7 +60,7 @@ def validate_mixtures(
     arr = np.asarray(mixtures, dtype=np.float64)
     if arr.ndim == 3:
         arr = arr[None]
-    if arr.ndim != 4 or arr.shape[-1] != 6 or arr.shape[1] < 1 or arr.shape[2] < 1:
+    if arr.ndim != 4 or arr.shape[-1] != N_PARAMS or arr.shape[1] < 1 or arr.shape[2] < 1:
         raise DataError(
             f"mixtures: expected an array (N, T, M, 6) or (T, M, 6) with T, M >= 1 and last "
             f"axis {list(FIELDS)}, got shape {np.shape(mixtures)}"
@@ -71,9 +70,9 @@ def validate_mixtures(
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         raise DataError(f"mixtures: {_where(idx, agent_offset)}: {FIELDS[idx[3]]} is {arr[idx]}")
     checks = (
-        (arr[..., 2:4] <= 0, 2, "must be > 0"),
-        (np.abs(arr[..., 4:5]) >= 1, 4, "must satisfy |rho| < 1"),
-        (arr[..., 5:6] < 0, 5, "must be >= 0"),
+        (arr[..., SIGMA] <= 0, SIGMA_X, "must be > 0"),
+        (np.abs(arr[..., RHO : RHO + 1]) >= 1, RHO, "must satisfy |rho| < 1"),
+        (arr[..., WEIGHT : WEIGHT + 1] < 0, WEIGHT, "must be >= 0"),
     )
     for mask, first_field, expected in checks:
         if mask.any():
@@ -82,7 +81,7 @@ def validate_mixtures(
             raise DataError(
                 f"mixtures: {_where(idx, agent_offset)}: {FIELDS[idx[3]]} = {arr[idx]} {expected}"
             )
-    total = arr[..., 5].sum(axis=-1)
+    total = arr[..., WEIGHT].sum(axis=-1)
     off = np.abs(total - 1.0) > weight_tol
     if off.any():
         agent, step = (int(i) for i in np.argwhere(off)[0])
@@ -90,22 +89,12 @@ def validate_mixtures(
             f"mixtures: agent {agent + agent_offset}, step {step}: weights sum to "
             f"{total[agent, step]:.9g}, expected 1 (tolerance {weight_tol:g})"
         )
-    sx, sy, rho = arr[..., 2], arr[..., 3], arr[..., 4]
+    sx, sy, rho = arr[..., SIGMA_X], arr[..., SIGMA_Y], arr[..., RHO]
     covs = np.stack([sx * sx, rho * sx * sy, sy * sy], axis=-1)
     return Mixtures(
-        means=np.ascontiguousarray(arr[..., :2]),
+        means=np.ascontiguousarray(arr[..., MEAN]),
         covs=covs,
-        weights=arr[..., 5] / total[..., None],
-    )
-
-
-def to_mixture_array(means: np.ndarray, covs: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Inverse of the split: ``(..., M, 2)``, ``(..., M, 3)``, ``(..., M)`` -> ``(..., M, 6)``."""
-    sx = np.sqrt(covs[..., 0])
-    sy = np.sqrt(covs[..., 2])
-    rho = covs[..., 1] / (sx * sy)
-    return np.concatenate(
-        [means, sx[..., None], sy[..., None], rho[..., None], weights[..., None]], axis=-1
+        weights=arr[..., WEIGHT] / total[..., None],
     )
 
 
@@ -128,5 +117,5 @@ def prune_components(mixtures: np.ndarray, min_weight: float) -> np.ndarray:
     if min_weight <= 0:
         return arr
     out = arr.astype(np.float64, copy=True)
-    out[..., 5] = prune_weights(out[..., 5], min_weight)
+    out[..., WEIGHT] = prune_weights(out[..., WEIGHT], min_weight)
     return out

@@ -9,8 +9,6 @@ Positions have 3 decimals in feet (NGSIM's precision, 0.15 mm).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +17,7 @@ import pyarrow.compute as pc
 
 from sammp_ext.data.schema import FEET_TO_METRES, TRACKS_SCHEMA, Recording
 from sammp_ext.errors import DataError
+from sammp_ext.io import atomic_path
 
 _HZ = 10.0
 _CLASS_CODES = {"motorcycle": 1, "car": 2, "truck": 3}
@@ -57,16 +56,10 @@ def write_ngsim_raw(recording_or_table: Recording | pa.Table, path: str | Path) 
     if abs(hz - _HZ) > 1e-9:
         raise DataError(f"{path}: the NGSIM format is 10 Hz, the recording is {hz} Hz")
     columns = _columns(table, hz)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            for start in range(0, table.num_rows, _CHUNK_ROWS):
-                chunk = [c[start : start + _CHUNK_ROWS] for c in columns]
-                f.write(_format(chunk))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
+        for start in range(0, table.num_rows, _CHUNK_ROWS):
+            chunk = [c[start : start + _CHUNK_ROWS] for c in columns]
+            f.write(_format(chunk))
     return path
 
 
