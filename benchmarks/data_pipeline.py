@@ -228,8 +228,9 @@ def phase_loader(cache: str, batches: int) -> dict[str, Any]:
     import torch
     from torch.utils.data import DataLoader
 
+    from sammp_ext.data.batch import collate_scenes
     from sammp_ext.data.cache import read_scenes, read_tracks
-    from sammp_ext.data.dataset import SceneDataset, collate_scenes
+    from sammp_ext.data.dataset import SceneDataset
 
     torch.set_num_threads(1)
     start = time.perf_counter()

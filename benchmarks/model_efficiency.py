@@ -4,10 +4,13 @@ and inference latency of the base and lane models.
     .venv/bin/python benchmarks/model_efficiency.py            # paper config, prints markdown
     .venv/bin/python benchmarks/model_efficiency.py --quick    # small and fast, a smoke test
 
-Compares (a) ``sammp_ext.models`` with (b) ``NaiveSAMMP`` below: the same math written the
-straightforward way (``nn.LSTM`` on the repeated predictor input, one linear map and one
-softmax per head, the second attention layer looped over forecast steps, no packing of padded
-vehicles). It is built from (a)'s weights and checked to give (a)'s output first.
+Compares (a) ``sammp_ext.models.SAMMP`` with (b) ``sammp_ext.models.reference.ReferenceSAMMP``:
+the same math written the straightforward way (``nn.LSTM`` on the repeated predictor input, one
+softmax per head over explicitly concatenated keys, the second attention layer looped over
+forecast steps, no packing of padded vehicles). It is built from (a)'s weights and checked to
+give (a)'s output first. Then (a) with each LSTM recurrence (``SAMMP.set_recurrence``: the
+fused one with its hand-written backward, or torch's kernel and autograd), for training and
+for inference at one thread.
 
 FLOPs count matmuls, convolutions and LSTM gates' matmuls, 2 per multiply-add; elementwise
 work is not counted. Training FLOPs are measured with ``torch.utils.flop_counter`` over forward
@@ -21,7 +24,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import math
 import statistics
 import sys
 import time
@@ -34,118 +36,8 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from sammp_ext.config import ModelConfig
-from sammp_ext.models import LSTM, SAMMP, MultiHeadSelfAttention, RepeatedInputLSTM, build_model
-from sammp_ext.models.features import point_features
-from sammp_ext.models.sammp import last_position
-
-
-class NaiveAttention(nn.Module):
-    """Per-head ``nn.Linear`` maps and a Python loop over heads; plain masked softmax."""
-
-    def __init__(self, fast: MultiHeadSelfAttention) -> None:
-        super().__init__()
-        d = fast.qkv.in_features
-        heads, dk = fast.heads, d // fast.heads
-
-        def per_head(linear: nn.Linear, part: int) -> nn.ModuleList:
-            maps = nn.ModuleList()
-            for h in range(heads):
-                rows = slice(part * d + h * dk, part * d + (h + 1) * dk)
-                m = nn.Linear(d, dk)
-                m.weight.data.copy_(linear.weight.data[rows])
-                m.bias.data.copy_(linear.bias.data[rows])
-                maps.append(m)
-            return maps
-
-        self.q, self.k, self.v = (per_head(fast.qkv, i) for i in range(3))
-        ext = fast.kv_ext
-        self.k_ext = per_head(ext, 0) if ext is not None else None
-        self.v_ext = per_head(ext, 1) if ext is not None else None
-        self.out = copy.deepcopy(fast.out)
-        self.norm = copy.deepcopy(fast.norm)
-
-    def forward(
-        self,
-        x: torch.Tensor,
-        mask: torch.Tensor,
-        ext: torch.Tensor | None = None,
-        ext_mask: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """x (B, S, D), mask (B, S); ext (B, L, D), ext_mask (B, L)."""
-        heads = []
-        for h in range(len(self.q)):
-            q, k, v = self.q[h](x), self.k[h](x), self.v[h](x)
-            key_mask = mask
-            if ext is not None and ext_mask is not None and self.k_ext is not None:
-                assert self.v_ext is not None
-                k = torch.cat([k, self.k_ext[h](ext)], 1)
-                v = torch.cat([v, self.v_ext[h](ext)], 1)
-                key_mask = torch.cat([mask, ext_mask], 1)
-            logits = q @ k.transpose(1, 2) / math.sqrt(q.shape[-1])
-            logits = logits.masked_fill(~key_mask[:, None, :], -math.inf)
-            heads.append(torch.softmax(logits, -1) @ v)
-        y = x + self.out(torch.cat(heads, -1))
-        return self.norm(y) if self.norm is not None else y
-
-
-def _nn_lstm(fast: LSTM | RepeatedInputLSTM) -> nn.LSTM:
-    lstm = nn.LSTM(fast.weight_ih.shape[1], fast.hidden_size)
-    lstm.load_state_dict(
-        {
-            "weight_ih_l0": fast.weight_ih.detach(),
-            "weight_hh_l0": fast.weight_hh.detach(),
-            "bias_ih_l0": fast.bias.detach(),
-            "bias_hh_l0": torch.zeros_like(fast.bias),
-        }
-    )
-    return lstm
-
-
-class NaiveSAMMP(nn.Module):
-    """The straightforward implementation of ``SAMMP``'s math, from its weights."""
-
-    def __init__(self, fast: SAMMP) -> None:
-        super().__init__()
-        self.scale_m = fast.scale_m
-        self.n_pred = fast.n_pred
-        self.conv = copy.deepcopy(fast.encoder.conv)
-        self.encoder = _nn_lstm(fast.encoder.lstm)
-        self.lane_encoder = copy.deepcopy(fast.lane_encoder)
-        self.interactor = NaiveAttention(fast.interactor)
-        self.predictor = _nn_lstm(fast.predictor)
-        fa = fast.forecast_attention
-        self.forecast_attention = NaiveAttention(fa) if fa is not None else None
-        self.decoder = copy.deepcopy(fast.decoder)
-
-    def forward(
-        self,
-        hist: torch.Tensor,
-        hist_mask: torch.Tensor,
-        agent_mask: torch.Tensor,
-        lanes: torch.Tensor | None = None,
-        lane_mask: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        b, v, h, _ = hist.shape
-        feats = point_features(hist.reshape(b * v, h, 2), hist_mask.reshape(b * v, h), self.scale_m)
-        y = torch.relu(self.conv(nn.functional.pad(feats.transpose(1, 2), (2, 0))))
-        _, (state, _) = self.encoder(y.permute(2, 0, 1))
-        x = state[-1].view(b, v, -1)
-        ext = ext_mask = None
-        if self.lane_encoder is not None and lanes is not None and lane_mask is not None:
-            n_lanes, p = lanes.shape[1:3]
-            lane_feats = point_features(
-                lanes.reshape(b * n_lanes, p, 2), lane_mask.reshape(b * n_lanes, p), self.scale_m
-            )
-            ext = self.lane_encoder(lane_feats).view(b, n_lanes, -1)
-            ext_mask = lane_mask.any(-1)
-        x = self.interactor(x, agent_mask, ext, ext_mask)
-        seq, _ = self.predictor(x.view(1, b * v, -1).expand(self.n_pred, -1, -1))
-        seq = seq.view(self.n_pred, b, v, -1)
-        if self.forecast_attention is not None:
-            seq = torch.stack([self.forecast_attention(s, agent_mask) for s in seq])
-        origin = last_position(hist, hist_mask).view(b * v, 2)
-        out = self.decoder(seq.view(self.n_pred, b * v, -1), origin)
-        return out.view(self.n_pred, b, v, *out.shape[-2:]).permute(1, 2, 0, 3, 4)
+from sammp_ext.models import build_model
+from sammp_ext.models.reference import ReferenceSAMMP
 
 
 def analytic_flops(c: ModelConfig, v: int, h: int, t: int, n_lanes: int, p: int) -> dict:
@@ -190,7 +82,7 @@ def counted_training_flops(model: nn.Module, inputs: dict) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # torch's note on TF32 for Intel GPUs
         with torch.backends.mkldnn.flags(enabled=False), FlopCounterMode(display=False) as c:
-            model(**inputs).mean().backward()
+            model.forecast(**inputs).mean().backward()
     model.zero_grad(set_to_none=True)
     return c.get_total_flops()
 
@@ -230,7 +122,7 @@ def interleaved_times(
 
 def train_step(model: nn.Module, inputs: dict) -> Callable[[], None]:
     def step() -> None:
-        model(**inputs).mean().backward()
+        model.forecast(**inputs).mean().backward()
         model.zero_grad(set_to_none=True)
 
     return step
@@ -239,9 +131,50 @@ def train_step(model: nn.Module, inputs: dict) -> Callable[[], None]:
 def infer(model: nn.Module, inputs: dict) -> Callable[[], None]:
     def run() -> None:
         with torch.inference_mode():
-            model(**inputs)
+            model.forecast(**inputs)
 
     return run
+
+
+def recurrence_rows(
+    config: ModelConfig,
+    train: dict,
+    args: argparse.Namespace,
+    h: int,
+    t: int,
+    n_lanes: int,
+    p: int,
+    clock: Clock,
+) -> list[tuple[str, str]]:
+    """Time of the fused LSTM recurrence against torch's, in one model: a training step at
+    ``args.threads`` threads, inference of 1 and of ``latency_batch`` scenes at one thread."""
+    fused = build_model(config, n_pred=t)
+    plain = copy.deepcopy(fused).set_recurrence("torch")
+    times = interleaved_times(
+        {"fused": train_step(fused, train), "torch": train_step(plain, train)}, args.repeats, clock
+    )
+    rows = [
+        (
+            f"training step, {args.threads} thread(s): torch / fused LSTM time",
+            f"{min(times['torch']) / min(times['fused']):.2f}x",
+        )
+    ]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    for scenes in (1, args.latency_batch):
+        inputs = batch(scenes, args.latency_vehicles, h, n_lanes, p, seed=2)
+        lat = interleaved_times(
+            {"fused": infer(fused, inputs), "torch": infer(plain, inputs)}, args.repeats * 2, clock
+        )
+        rows.append(
+            (
+                f"inference, {scenes} scene(s) x {args.latency_vehicles} vehicles, 1 thread: "
+                "torch / fused LSTM time",
+                f"{min(lat['torch']) / min(lat['fused']):.2f}x",
+            )
+        )
+    torch.set_num_threads(threads)
+    return rows
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -280,10 +213,10 @@ def main(argv: list[str] | None = None) -> None:
 
     # (a) vs (b): training throughput of the base model.
     fast = build_model(config, n_pred=t)
-    naive = NaiveSAMMP(fast)
+    naive = ReferenceSAMMP(fast)
     train = batch(args.batch, args.vehicles, h, n_lanes, p)
     with torch.no_grad():
-        diff = (fast(**train) - naive(**train)).abs().max().item()
+        diff = (fast.forecast(**train) - naive.forecast(**train)).abs().max().item()
     if diff > 1e-3:
         sys.exit(f"naive and efficient models disagree by {diff:.2e}")
     samples = args.batch * args.vehicles
@@ -328,6 +261,7 @@ def main(argv: list[str] | None = None) -> None:
         ]
     speedup = min(times["naive"]) / min(times["efficient"])
     rows.append(("training speed-up efficient / naive", f"{speedup:.2f}x"))
+    rows += recurrence_rows(config, train, args, h, t, n_lanes, p, clock)
 
     # Inference latency, base vs lane variant, single thread.
     torch.set_num_threads(1)

@@ -67,7 +67,7 @@ def _bare_loop(config, dataset, steps: int, device: torch.device) -> tuple[int, 
     """(agent-samples, seconds) of forward + NLL + backward + Adam on pre-loaded batches."""
     from sammp_ext.losses import mixture_nll
     from sammp_ext.models import build_model
-    from sammp_ext.training.objective import forward, loss_mask, to_device
+    from sammp_ext.training.objective import loss_mask, to_device
     from sammp_ext.training.rng import seed_all
     from sammp_ext.training.sampler import TrainBatches
 
@@ -83,7 +83,7 @@ def _bare_loop(config, dataset, steps: int, device: torch.device) -> tuple[int, 
     start = time.perf_counter()
     for batch, mask in zip(batches, masks, strict=True):
         optimizer.zero_grad(set_to_none=True)
-        loss = mixture_nll(forward(model, batch), batch.fut, mask, sigma_min=config.model.sigma_min)
+        loss = mixture_nll(model(batch), batch.fut, mask, sigma_min=config.model.sigma_min)
         loss.backward()
         optimizer.step()
     _sync(device)
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sammp_ext.config import load_config
     from sammp_ext.data.dataset import SceneDataset
-    from sammp_ext.training.distributed import resolve_device
+    from sammp_ext.inference.device import resolve_device
 
     if args.threads:
         torch.set_num_threads(args.threads)

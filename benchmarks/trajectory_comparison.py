@@ -151,8 +151,7 @@ def model_forecasts(run: Path, cache: Path, scenes: int) -> Forecasts:
     import torch
 
     from sammp_ext.data.dataset import SceneDataset, iter_batches
-    from sammp_ext.training.checkpoint import load_model
-    from sammp_ext.training.objective import forward
+    from sammp_ext.inference import load_model
 
     model, config = load_model(run)
     dataset = SceneDataset(cache, "test", lanes=config.model.lanes, lanes_config=config.lanes)
@@ -167,7 +166,7 @@ def model_forecasts(run: Path, cache: Path, scenes: int) -> Forecasts:
             ego = batch.fut_mask[:, 0].all(dim=1)
             around = road.__getitems__(indices)
             assert around.lanes is not None and around.lane_mask is not None
-            parts["mix"].append(forward(model, batch)[:, 0][ego].double().numpy())
+            parts["mix"].append(model(batch)[:, 0][ego].double().numpy())
             parts["truth"].append(batch.fut[:, 0][ego].double().numpy())
             parts["lanes"].append(around.lanes[ego].double().numpy())
             parts["mask"].append(around.lane_mask[ego].numpy())

@@ -15,10 +15,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sammp_ext.config import Config
 from sammp_ext.errors import SammpError
+
+if TYPE_CHECKING:
+    from sammp_ext.inference.loading import TrainedModel
 
 MODEL_PROTOCOL_KEYS = ("rate_hz", "history", "future")
 
@@ -84,14 +87,13 @@ def check_lanes(
 
 
 def check_run_on_cache(
-    run: str | Path, config: Config, cache: str | Path, what: str, *, allow_missing_lanes: bool
+    trained: TrainedModel, cache: str | Path, what: str, *, allow_missing_lanes: bool
 ) -> None:
-    """The checks of a trained run (folder or checkpoint, of config ``config``) that is about
-    to forecast on ``cache``: ``check_protocol`` and ``check_lanes``."""
+    """The checks of a trained model (``sammp_ext.inference.load_trained``) that is about to
+    forecast on ``cache``: ``check_protocol`` and ``check_lanes``."""
     from sammp_ext.data.cache import read_manifest
-    from sammp_ext.training.checkpoint import checkpoint_of_run, load_checkpoint
 
     manifest = read_manifest(cache)
-    trained = load_checkpoint(checkpoint_of_run(run)).data
-    check_protocol(trained, manifest, cache, f"{what} {run}")
-    check_lanes(config, manifest, cache, f"{what} {run}", allow=allow_missing_lanes)
+    where = f"{what} {trained.checkpoint}"
+    check_protocol(trained.protocol, manifest, cache, where)
+    check_lanes(trained.config, manifest, cache, where, allow=allow_missing_lanes)

@@ -310,7 +310,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _predict(args: argparse.Namespace) -> int:
-    from sammp_ext.forecaster import predict_file
+    from sammp_ext.inference.forecaster import predict_file
 
     out = predict_file(
         args.run,

@@ -19,6 +19,7 @@ import math
 import tomllib
 import types
 import typing
+import warnings
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -101,6 +102,7 @@ RULES: dict[str, dict[str, Rule]] = {
         "max_batches_per_epoch": NON_NEGATIVE, "max_val_batches": NON_NEGATIVE,
         "num_workers": NON_NEGATIVE, "threads": NON_NEGATIVE, "log_every": COUNT,
     },
+    "evaluation": {},
 }  # fmt: skip
 
 
@@ -218,8 +220,27 @@ class ModelConfig(_Checked):
     dropout: float = 0.0  # dropout in attention and decoder
     layer_norm: bool = False  # layer normalisation after each residual attention
     input_scale_m: float = 10.0  # positions are divided by this before the encoder [m]
-    most_probable: Literal["last", "mean"] = "last"  # component picked as the most probable
     means: Literal["cumsum", "direct"] = "cumsum"  # summed per-step displacements, or direct
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        d = self.feature_size
+        if d % self.heads:
+            raise ConfigError(
+                f"model.heads: expected a divisor of feature_size={d}, got {self.heads}"
+            )
+        if self.lanes and d % 2:
+            raise ConfigError(
+                "model.feature_size: expected an even number with lanes = true (two LSTM "
+                f"directions of feature_size / 2), got {d}"
+            )
+
+
+@dataclass(frozen=True)
+class EvaluationConfig(_Checked):
+    """How a trained model's forecasts are scored (docs/metrics.md)."""
+
+    most_probable: Literal["last", "mean"] = "last"  # component picked as the most probable
 
 
 @dataclass(frozen=True)
@@ -252,6 +273,7 @@ SECTIONS: dict[str, type] = {
     "simulation": SimulationConfig,
     "model": ModelConfig,
     "train": TrainConfig,
+    "evaluation": EvaluationConfig,
 }
 
 
@@ -265,6 +287,7 @@ class Config:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     name: str = "run"
 
     def __post_init__(self) -> None:
@@ -351,6 +374,35 @@ def _section_from_dict(cls: type, values: Mapping[str, Any], where: str) -> Any:
         raise ConfigError(f"{source}: {exc}" if source else str(exc)) from exc
 
 
+# Keys that moved to another section: read at their old place with a DeprecationWarning.
+MOVED_KEYS = {("model", "most_probable"): "evaluation"}
+
+
+def _moved_keys(raw: Mapping[str, Any], source: str) -> Mapping[str, Any]:
+    """``raw`` with each key of ``MOVED_KEYS`` moved to its new section (a warning naming
+    both places); a key set at both places is a ConfigError."""
+    out = dict(raw)
+    for (old, key), new in MOVED_KEYS.items():
+        section = out.get(old)
+        if not isinstance(section, Mapping) or key not in section:
+            continue
+        target = out.get(new, {})
+        if isinstance(target, Mapping) and key in target:
+            raise ConfigError(
+                f"{source}: {old}.{key} and {new}.{key} are both set; {old}.{key} is the old "
+                f"name of {new}.{key}: keep only {new}.{key}"
+            )
+        warnings.warn(
+            f"{source}: {old}.{key} is now {new}.{key} (read as that; rename it)",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        moved = {k: v for k, v in section.items() if k != key}
+        out[old] = moved
+        out[new] = {**(target if isinstance(target, Mapping) else {}), key: section[key]}
+    return out
+
+
 def from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
     """Build and check a Config from nested dicts (as ``tomllib`` returns them)."""
     unknown = sorted(set(raw) - set(SECTIONS) - {"name"})
@@ -359,6 +411,7 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Config:
             f"{source}: unknown section {unknown[0]!r}; expected one of "
             f"{', '.join(['name', *SECTIONS])}"
         )
+    raw = _moved_keys(raw, source)
     kwargs: dict[str, Any] = {}
     for section, cls in SECTIONS.items():
         values = raw.get(section)

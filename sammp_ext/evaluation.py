@@ -21,8 +21,10 @@ from tqdm import tqdm
 
 from sammp_ext.agreement import check_run_on_cache
 from sammp_ext.baselines import CVKalman, fit_cv_kalman
-from sammp_ext.data.dataset import SceneBatch, SceneDataset, iter_batches
+from sammp_ext.data.batch import SceneBatch
+from sammp_ext.data.dataset import SceneDataset, iter_batches
 from sammp_ext.errors import SammpError
+from sammp_ext.inference import load_trained, resolve_device
 from sammp_ext.metrics import PAPER_HORIZONS_S, MetricAccumulator, Rule
 from sammp_ext.metrics.trajectory_set import (
     SET_INDICATORS,
@@ -30,9 +32,6 @@ from sammp_ext.metrics.trajectory_set import (
     trajectory_set_errors,
 )
 from sammp_ext.track import track_batch
-from sammp_ext.training.checkpoint import load_model
-from sammp_ext.training.distributed import resolve_device
-from sammp_ext.training.objective import forward
 from sammp_ext.trajectories import TrackingParams
 
 INDICATORS = ("mnll", "rmse", "fde", "mr")
@@ -192,10 +191,9 @@ def evaluate(
     for run in runs:
         path = Path(run)
         name = path.name if path.is_dir() else path.stem
-        models[name] = load_model(path, map_location=torch_device)
-        check_run_on_cache(
-            path, models[name][1], cache, "evaluate", allow_missing_lanes=allow_missing_lanes
-        )
+        trained = load_trained(path, map_location=torch_device)
+        check_run_on_cache(trained, cache, "evaluate", allow_missing_lanes=allow_missing_lanes)
+        models[name] = trained.model, trained.config
     dataset = SceneDataset(cache, split)
     if len(dataset) == 0:
         raise SammpError(f"{cache}: the {split} split holds no scenes; nothing to evaluate")
@@ -218,7 +216,8 @@ def evaluate(
         )
 
     accs = {
-        n: accumulator(c.model.most_probable, c.model.sigma_min) for n, (_, c) in models.items()
+        n: accumulator(c.evaluation.most_probable, c.model.sigma_min)
+        for n, (_, c) in models.items()
     }
     if cv is not None:
         accs["cv"] = accumulator("last", 0.1)
@@ -241,7 +240,7 @@ def evaluate(
                     inputs = lane_sets[name].__getitems__(indices).to(torch_device)
                 else:
                     inputs = on_device
-                mixture = forward(model, inputs)
+                mixture = model(inputs)
                 accs[name].update(
                     mixture.cpu(), batch.fut, batch.fut_mask, batch.agent_mask, batch.ego_index
                 )

@@ -19,11 +19,11 @@ import torch
 from torch import Tensor
 
 from sammp_ext.agreement import check_run_on_cache
-from sammp_ext.data.dataset import SceneBatch, SceneDataset, iter_batches
+from sammp_ext.data.batch import SceneBatch
+from sammp_ext.data.dataset import SceneDataset, iter_batches
+from sammp_ext.inference.device import resolve_device
+from sammp_ext.inference.loading import load_trained
 from sammp_ext.io import atomic_path
-from sammp_ext.training.checkpoint import load_model
-from sammp_ext.training.distributed import resolve_device
-from sammp_ext.training.objective import forward
 from sammp_ext.trajectories import TrackingParams, TrajectoryBatch, track_modes_batch
 
 TRACK_SCHEMA = pa.schema(
@@ -123,8 +123,9 @@ def track_split(
     zstd, atomically). Returns the path. The run and the cache must agree
     (``sammp_ext.agreement.check_run_on_cache``)."""
     torch_device = resolve_device(device)
-    model, config = load_model(run, map_location=torch_device)
-    check_run_on_cache(run, config, cache, "track", allow_missing_lanes=allow_missing_lanes)
+    trained = load_trained(run, map_location=torch_device)
+    check_run_on_cache(trained, cache, "track", allow_missing_lanes=allow_missing_lanes)
+    model, config = trained.model, trained.config
     dataset = SceneDataset(cache, split, lanes=config.model.lanes, lanes_config=config.lanes)
     rate_hz = dataset.scenes_config.rate_hz
     out = Path(out)
@@ -133,7 +134,7 @@ def track_split(
             for batch in iter_batches(
                 dataset, batch_size, limit=max_batches, progress=progress, desc=f"tracking {split}"
             ):
-                mixture = forward(model, batch.to(torch_device))
+                mixture = model(batch.to(torch_device))
                 tracked = track_batch(mixture, batch.agent_mask, params)
                 writer.write_table(tracked_rows(tracked, batch, rate_hz))
     return out

@@ -30,7 +30,8 @@ from sammp_ext.config import Config, LanesConfig, ScenesConfig, load_config, to_
 from sammp_ext.data.prepare import prepare
 from sammp_ext.errors import ConfigError, SammpError
 from sammp_ext.evaluation import INDICATORS
-from sammp_ext.training import TrainingDiverged, load_model, train
+from sammp_ext.inference import load_model
+from sammp_ext.training import TrainingDiverged, train
 from tests.synthetic_tracks import driving
 
 REPO = Path(__file__).resolve().parents[1]

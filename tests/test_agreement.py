@@ -14,9 +14,9 @@ from sammp_ext.agreement import DataMismatch
 from sammp_ext.config import LanesConfig, ScenesConfig, load_config
 from sammp_ext.data.prepare import prepare
 from sammp_ext.evaluation import evaluate
+from sammp_ext.inference.checkpoint import load_checkpoint
 from sammp_ext.track import track_split
 from sammp_ext.training import train
-from sammp_ext.training.checkpoint import load_checkpoint
 from tests.synthetic_tracks import driving
 
 REPO = Path(__file__).resolve().parents[1]

@@ -11,8 +11,10 @@ from sammp_ext.config import (
     Config,
     config_reference,
     dumps,
+    from_dict,
     load_config,
     parse_value,
+    to_dict,
     write_config,
 )
 from sammp_ext.errors import ConfigError
@@ -142,3 +144,19 @@ def test_include_puts_another_file_beneath(tmp_path: Path) -> None:
 def test_bad_include_is_a_clear_error(tmp_path: Path, text: str, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         load_config(_write(tmp_path, text))
+
+
+def test_the_old_model_most_probable_is_read_as_evaluation_most_probable() -> None:
+    with pytest.warns(DeprecationWarning, match="model.most_probable is now evaluation"):
+        config = from_dict({"data": {"source": "sumo"}, "model": {"most_probable": "mean"}}, "old.toml")
+    assert config.evaluation.most_probable == "mean"
+    assert "most_probable" not in to_dict(config)["model"]
+    with pytest.raises(ConfigError, match="both set"):
+        from_dict(
+            {
+                "data": {"source": "sumo"},
+                "model": {"most_probable": "mean"},
+                "evaluation": {"most_probable": "last"},
+            },
+            "old.toml",
+        )

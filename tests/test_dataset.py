@@ -15,8 +15,9 @@ from synthetic_tracks import driving, lane_x
 from torch.utils.data import DataLoader
 
 from sammp_ext.config import LanesConfig, ScenesConfig
+from sammp_ext.data.batch import SceneBatch, collate_scenes
 from sammp_ext.data.cache import SCENES_SCHEMA, describe_files, read_scenes
-from sammp_ext.data.dataset import SceneBatch, SceneDataset, collate_scenes
+from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.data.prepare import prepare
 from sammp_ext.data.schema import Recording
 from sammp_ext.errors import CacheError

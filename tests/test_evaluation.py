@@ -16,8 +16,9 @@ from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.data.prepare import prepare
 from sammp_ext.data.schema import Recording, make_tracks_table
 from sammp_ext.evaluation import evaluate, format_table
+from sammp_ext.inference import load_model
 from sammp_ext.metrics import MetricAccumulator
-from sammp_ext.training import load_model, train
+from sammp_ext.training import train
 from tests.synthetic_tracks import driving
 
 SCENES = ScenesConfig(sample_stride=10)
@@ -94,10 +95,10 @@ def test_run_equals_metric_code_by_hand(trained: tuple[Path, Path]) -> None:
     result = evaluate([run], cache=cache, split="val", batch_size=7, progress=False)
     model, config = load_model(run)
     dataset = SceneDataset(cache, "val", lanes=True, lanes_config=config.lanes)  # as trained
-    acc = MetricAccumulator(sigma_min=config.model.sigma_min, rule=config.model.most_probable)
+    acc = MetricAccumulator(sigma_min=config.model.sigma_min, rule=config.evaluation.most_probable)
     batch = dataset.__getitems__(np.arange(len(dataset)))  # one batch: another batching
     with torch.no_grad():
-        mixture = model(batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask)
+        mixture = model(batch)
     acc.update(mixture, batch.fut, batch.fut_mask, batch.agent_mask, batch.ego_index)
     expected = acc.result()
     for group in ("ego", "all"):

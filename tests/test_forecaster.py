@@ -18,7 +18,7 @@ import torch
 from lanes import Centerline
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import DataError
-from sammp_ext.forecaster import Forecaster, predict_file, write_forecast
+from sammp_ext.inference.forecaster import Forecaster, predict_file, write_forecast
 from sammp_ext.models import build_model
 from sammp_ext.track import TRACK_SCHEMA, track_batch
 from tests.small_run import recording, small_run
@@ -63,9 +63,7 @@ def test_array_equals_model_on_dataset_batch(
         batch = dataset[k]
         assert batch.lanes is not None and batch.lanes.shape[1] > 0
         with torch.no_grad():
-            expected = forecaster.model(
-                batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask
-            )[0].double()
+            expected = forecaster.model(batch)[0].double()
         hist, mask, ids = _world_scene(dataset, k)
         forecast = forecaster.predict(hist, mask=mask, vehicle_ids=ids, lanes=LANES)
         assert len(forecast) == len(ids) > 1

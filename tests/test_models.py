@@ -62,13 +62,13 @@ def test_equivariant_to_any_permutation_of_vehicles_and_invariant_to_lane_order(
     batch = _batch(seed, 2, v)
     perm = torch.tensor(data.draw(st.permutations(range(v))))
     lane_perm = torch.tensor(data.draw(st.permutations(range(3))))
-    out = model(**batch)
+    out = model.forecast(**batch)
     permuted = dict(batch)
     for key in ("hist", "hist_mask", "agent_mask"):
         permuted[key] = batch[key][:, perm]
     for key in ("lanes", "lane_mask"):
         permuted[key] = batch[key][:, lane_perm]
-    torch.testing.assert_close(model(**permuted), out[:, perm], atol=ATOL, rtol=0)
+    torch.testing.assert_close(model.forecast(**permuted), out[:, perm], atol=ATOL, rtol=0)
 
 
 @settings(max_examples=15, deadline=None)
@@ -85,7 +85,7 @@ def test_padding_vehicles_and_lanes_do_not_change_real_outputs(
 ) -> None:
     model = _model(config, seed)
     batch = _batch(seed, 2, v)
-    out = model(**batch)
+    out = model.forecast(**batch)
     # Garbage padding (huge values, "valid" history points) inserted at random places.
     junk = _batch(seed + 1, 2, extra + extra_lanes, n_lanes=extra_lanes)
     order = torch.tensor(data.draw(st.permutations(range(v + extra))))
@@ -98,7 +98,7 @@ def test_padding_vehicles_and_lanes_do_not_change_real_outputs(
         "lanes": torch.cat([batch["lanes"], junk["lanes"] * 1e3], 1),
         "lane_mask": torch.cat([batch["lane_mask"], torch.zeros_like(junk["lane_mask"])], 1),
     }
-    got = model(**padded)
+    got = model.forecast(**padded)
     real = batch["agent_mask"]
     where = torch.argsort(order)[:v]  # position of each original vehicle after the shuffle
     torch.testing.assert_close(got[:, where][real], out[real], atol=ATOL, rtol=0)
@@ -118,7 +118,7 @@ def test_any_scene_size_and_horizon_gives_a_valid_mixture_and_finite_gradients(
 ) -> None:
     model = _model(config, seed).train()
     batch = _batch(seed, b, v)
-    out = model(**batch, n_pred=n_pred)
+    out = model.forecast(**batch, n_pred=n_pred)
     assert out.shape == (b, v, n_pred, 3, 6)
     validate(out)
     mix = unpack(out)
@@ -130,7 +130,7 @@ def test_any_scene_size_and_horizon_gives_a_valid_mixture_and_finite_gradients(
 
 def _grad_wrt(model: SAMMP, batch: dict[str, torch.Tensor], key: str) -> torch.Tensor:
     leaf = batch[key].clone().requires_grad_(True)
-    out = model(**{**batch, key: leaf})
+    out = model.forecast(**{**batch, key: leaf})
     out[batch["agent_mask"]].sum().backward()
     assert leaf.grad is not None
     return leaf.grad
@@ -156,7 +156,7 @@ def test_missing_points_are_ignored_whatever_they_hold() -> None:
     for junk in (1e6, float("nan")):
         dirty["hist"] = torch.where(batch["hist_mask"].unsqueeze(-1), batch["hist"], junk)
         dirty["lanes"] = torch.where(batch["lane_mask"].unsqueeze(-1), batch["lanes"], -junk)
-        assert torch.equal(model(**dirty), model(**batch))
+        assert torch.equal(model.forecast(**dirty), model.forecast(**batch))
 
 
 def test_lane_variant_with_no_lane_is_exactly_the_base_model() -> None:
@@ -165,15 +165,15 @@ def test_lane_variant_with_no_lane_is_exactly_the_base_model() -> None:
     assert not unexpected
     assert missing and all(k.startswith(("lane_encoder.", "interactor.kv_ext.")) for k in missing)
     batch = _batch(5, 3, 7)
-    expected = base(**batch)
+    expected = base.forecast(**batch)
     no_lanes = {**batch, "lane_mask": torch.zeros_like(batch["lane_mask"])}
-    assert torch.equal(lane(**no_lanes), expected)
-    assert torch.equal(lane(**{**batch, "lanes": None, "lane_mask": None}), expected)
+    assert torch.equal(lane.forecast(**no_lanes), expected)
+    assert torch.equal(lane.forecast(**{**batch, "lanes": None, "lane_mask": None}), expected)
     empty = {**batch, "lanes": batch["lanes"][:, :0], "lane_mask": batch["lane_mask"][:, :0]}
-    assert torch.equal(lane(**empty), expected)
+    assert torch.equal(lane.forecast(**empty), expected)
     # ...and the lanes do change the forecast when present; the base model ignores them.
-    assert not torch.allclose(lane(**batch), expected)
-    assert torch.equal(base(**no_lanes), expected)
+    assert not torch.allclose(lane.forecast(**batch), expected)
+    assert torch.equal(base.forecast(**no_lanes), expected)
 
 
 def test_lone_vehicles_empty_scenes_and_no_lanes_never_give_nan() -> None:
@@ -183,15 +183,15 @@ def test_lone_vehicles_empty_scenes_and_no_lanes_never_give_nan() -> None:
     batch["agent_mask"][1] = False  # a fully padded scene
     batch["lane_mask"][2] = False  # a scene without lanes
     batch["hist_mask"][3, 0] = False  # a real vehicle with no valid history point
-    out = model(**batch)
+    out = model.forecast(**batch)
     validate(out)
     out.sum().backward()
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
     vehicle_keys = ("hist", "hist_mask", "agent_mask")
     alone = {k: t[:1, :1] if k in vehicle_keys else t[:1] for k, t in batch.items()}
-    torch.testing.assert_close(model(**alone)[0, 0], out[0, 0], atol=ATOL, rtol=0)
+    torch.testing.assert_close(model.forecast(**alone)[0, 0], out[0, 0], atol=ATOL, rtol=0)
     no_vehicle = {k: t[:, :0] if k in vehicle_keys else t for k, t in batch.items()}
-    assert model(**no_vehicle).shape == (4, 0, 4, 3, 6)
+    assert model.forecast(**no_vehicle).shape == (4, 0, 4, 3, 6)
 
 
 def test_a_constant_decoder_output_is_constant_velocity_from_the_last_observed_position() -> None:
@@ -209,7 +209,7 @@ def test_a_constant_decoder_output_is_constant_velocity_from_the_last_observed_p
     batch = _batch(7, 2, 4)
     batch["hist_mask"][0, 1, -2:] = False  # vehicle whose last point is missing
     batch["hist"][0, 1, -2:] = 0.0
-    mean = model(**batch)[..., MEAN]  # (B, V, T, M, 2)
+    mean = model.forecast(**batch)[..., MEAN]  # (B, V, T, M, 2)
     last_seen = batch["hist"][:, :, -1].clone()
     last_seen[0, 1] = batch["hist"][0, 1, -3]
     step = torch.tensor([[0.0, 0.5], [1.0, 0.0], [-2.0, 0.0]])  # times input_scale_m = 10
@@ -229,7 +229,7 @@ def test_forecast_scales_with_the_input_scale() -> None:
     b.eval()
     batch = _batch(8, 2, 5)
     scaled = {**batch, "hist": batch["hist"] * 3, "lanes": batch["lanes"] * 3}
-    out_a, out_b = a(**batch), b(**scaled)
+    out_a, out_b = a.forecast(**batch), b.forecast(**scaled)
     torch.testing.assert_close(out_b[..., MEAN], 3 * out_a[..., MEAN], atol=1e-4, rtol=1e-5)
     torch.testing.assert_close(out_b[..., SIGMA], 3 * out_a[..., SIGMA], atol=1e-4, rtol=1e-5)
     torch.testing.assert_close(out_b[..., 4:], out_a[..., 4:], atol=1e-5, rtol=0)
@@ -249,7 +249,7 @@ def test_named_parts_and_default_horizon() -> None:
     no_second = build_model(dataclasses.replace(SMALL, second_attention=False))
     assert no_second.forecast_attention is None
     batch = _batch(9, 1, 2)
-    assert model(**batch).shape == (1, 2, 7, 3, 6)
+    assert model.forecast(**batch).shape == (1, 2, 7, 3, 6)
     assert build_model(ModelConfig()).decoder.n_mix == 6
 
 
@@ -281,4 +281,4 @@ def test_bad_inputs_are_data_errors_naming_the_argument() -> None:
     ]
     for change, name in cases:
         with pytest.raises(DataError, match=f"{name}: expected"):
-            model(**(batch | change))
+            model.forecast(**(batch | change))

@@ -68,7 +68,7 @@ def test_cumsum_accumulates_and_direct_offsets_the_constant_velocity_path(means:
         model.decoder.out.bias.view(3, 6)[:, 0:2] = o
     batch = _moving_batch(1)
     batch = {k: v.float() if v.is_floating_point() else v for k, v in batch.items()}
-    mean = model(**batch)[..., MEAN]  # (B, V, T, M, 2)
+    mean = model.forecast(**batch)[..., MEAN]  # (B, V, T, M, 2)
     hist = batch["hist"]
     velocity = (hist[:, :, -1] - hist[:, :, -3]) / 2  # the last two points are always valid
     velocity = torch.where(
@@ -149,14 +149,16 @@ def test_under_ego_heading_rotating_every_input_rotates_every_output(
     rotation = _rotation(0.9, 3)
     turned = {**batch, "hist": rotate_points(batch["hist"], rotation)}
     turned["lanes"] = rotate_points(batch["lanes"], rotation)
-    out, out_turned = model(**batch), model(**turned)
+    out, out_turned = model.forecast(**batch), model.forecast(**turned)
     real = batch["agent_mask"]
     expected = rotate_mixture(out, rotation)
     torch.testing.assert_close(out_turned[real], expected[real], atol=1e-8, rtol=1e-7)
     # The world frame is not rotation equivariant: the property is the frame's doing.
     world = build_model(config, n_pred=5).double().eval()
     world.load_state_dict(model.state_dict())
-    gap = (world(**turned) - rotate_mixture(world(**batch), rotation))[real][..., MEAN]
+    gap = (world.forecast(**turned) - rotate_mixture(world.forecast(**batch), rotation))[real][
+        ..., MEAN
+    ]
     assert gap.abs().max() > 1e-3
 
 

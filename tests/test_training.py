@@ -23,15 +23,11 @@ from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.data.prepare import prepare
 from sammp_ext.data.schema import Recording, make_tracks_table
 from sammp_ext.errors import ConfigError, SammpError
+from sammp_ext.inference import CheckpointMismatch, load_model
+from sammp_ext.inference.checkpoint import load_checkpoint
 from sammp_ext.losses import mixture_nll
-from sammp_ext.training import (
-    CheckpointMismatch,
-    TrainingDiverged,
-    load_checkpoint,
-    load_model,
-    train,
-)
-from sammp_ext.training.metrics_log import read_metrics
+from sammp_ext.metrics_log import read_metrics
+from sammp_ext.training import TrainingDiverged, train
 
 SCENES = ScenesConfig(history=4, future=6, sample_stride=5)
 LANES = LanesConfig(points=5, max_lanes=3)
@@ -165,7 +161,7 @@ def test_validation_mnll_is_the_nll_mean_over_valid_future_steps(cache: Path, tm
     with torch.no_grad():
         for i in range(min(len(val), 3 * config.train.batch_size)):
             b = val.__getitems__([i])
-            mix = model(b.hist, b.hist_mask, b.agent_mask)
+            mix = model(b)
             nll = mixture_nll(mix, b.fut, b.fut_mask, sigma_min=0.1, reduction="none")
             values.append(nll[b.fut_mask])
     expected = torch.cat(values).double().mean().item()
@@ -308,7 +304,9 @@ def test_lane_variant_trains_and_load_model_gives_the_trained_model(cache: Path,
     assert batch.lanes is not None and batch.lanes.shape[1] > 0
     with torch.no_grad():
         args = (batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask)
-        torch.testing.assert_close(model(*args), result.model(*args), rtol=0, atol=0)
+        torch.testing.assert_close(
+            model.forecast(*args), result.model.forecast(*args), rtol=0, atol=0
+        )
 
 
 _RANK_SCRIPT = textwrap.dedent(

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sammp_ext.data.dataset import SceneBatch
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.metrics.trajectory_set import TrajectorySetAccumulator, trajectory_set_errors
 from sammp_ext.track import TRACK_SCHEMA, track_batch, tracked_rows
 

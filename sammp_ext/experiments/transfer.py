@@ -146,8 +146,8 @@ def run_transfer(
     write ``evaluation.json``, ``results.json``, ``results.md`` and ``results.png``."""
     from sammp_ext.data.prepare import build_cache
     from sammp_ext.evaluation import evaluate
-    from sammp_ext.training.checkpoint import LAST
-    from sammp_ext.training.parallel import train_runs
+    from sammp_ext.inference.checkpoint import LAST
+    from sammp_ext.training import train_runs
 
     sim, real = load_config(experiment.sim), load_config(experiment.real)
     build_cache(sim, progress=progress)

@@ -10,7 +10,7 @@ accumulates ``dW_hh`` of all steps in a single matmul at the end.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -93,14 +93,25 @@ class _Recurrence(torch.autograd.Function):
         return d_gx, d_w_hh, None
 
 
+Recurrence = Literal["fused", "torch"]
+RECURRENCES: tuple[Recurrence, ...] = ("fused", "torch")
+
+
 class _LSTMWeights(nn.Module):
-    """``nn.LSTM``'s parameters and initialisation; ``bias`` stands for ``b_ih + b_hh``."""
+    """``nn.LSTM``'s parameters and initialisation; ``bias`` stands for ``b_ih + b_hh``.
+
+    ``recurrence`` picks the implementation of the same function: ``"fused"`` (this module's
+    recurrence and hand-written backward) or ``"torch"`` (torch's LSTM kernel and autograd).
+    docs/benchmarks.md measures where each is faster; ``SAMMP.set_recurrence`` sets both
+    LSTMs of a model.
+    """
 
     gate_scale: torch.Tensor
 
     def __init__(self, input_size: int, hidden_size: int) -> None:
         super().__init__()
         self.hidden_size = hidden_size
+        self.recurrence: Recurrence = "fused"
         self.weight_ih = nn.Parameter(torch.empty(4 * hidden_size, input_size))
         self.weight_hh = nn.Parameter(torch.empty(4 * hidden_size, hidden_size))
         self.bias = nn.Parameter(torch.empty(4 * hidden_size))
@@ -112,6 +123,12 @@ class _LSTMWeights(nn.Module):
         self.register_buffer("gate_scale", scale, persistent=False)
 
     def _run(self, x: torch.Tensor, steps: int) -> torch.Tensor:
+        if self.recurrence == "torch":
+            seq = x if x.dim() == 3 else x.expand(steps, *x.shape)
+            zero = x.new_zeros(1, x.shape[-2], self.hidden_size)
+            weights = [self.weight_ih, self.weight_hh, self.bias, torch.zeros_like(self.bias)]
+            hs, _, _ = torch.lstm(seq, (zero, zero), weights, True, 1, 0.0, False, False, False)
+            return hs
         scale = self.gate_scale
         gx = F.linear(x, self.weight_ih * scale[:, None], self.bias * scale)
         return _Recurrence.apply(gx, self.weight_hh * scale[:, None], steps)

@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from sammp_ext.config import Config, Frame, ModelConfig
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.errors import ConfigError, DataError
 from sammp_ext.models.attention import MultiHeadSelfAttention
 from sammp_ext.models.decoder import MixtureDecoder
@@ -19,7 +20,7 @@ from sammp_ext.models.encoder import TrajectoryEncoder
 from sammp_ext.models.features import STEP_SCALE_M, point_features
 from sammp_ext.models.frame import ego_heading_rotation, rotate_mixture, rotate_points
 from sammp_ext.models.lane_encoder import LaneEncoder
-from sammp_ext.models.lstm import RepeatedInputLSTM
+from sammp_ext.models.lstm import RECURRENCES, Recurrence, RepeatedInputLSTM
 from sammp_ext.models.mixture import N_PARAMS
 from sammp_ext.models.packing import Packing
 
@@ -109,7 +110,6 @@ class SAMMP(nn.Module):
         step_scale_m: float = STEP_SCALE_M,
     ) -> None:
         super().__init__()
-        _check_config(config)
         if frame not in ("world", "ego_heading"):
             raise ConfigError(f"scenes.frame: expected 'world' or 'ego_heading', got {frame!r}")
         if not step_scale_m > 0:
@@ -147,6 +147,14 @@ class SAMMP(nn.Module):
             dropout=config.dropout,
         )
 
+    def set_recurrence(self, recurrence: Recurrence) -> SAMMP:
+        """Run the encoder's and the predictor's LSTMs with ``recurrence`` (``"fused"``, the
+        default, or ``"torch"``: the same function, another implementation); returns self."""
+        if recurrence not in RECURRENCES:
+            raise ConfigError(f"recurrence: expected one of {RECURRENCES}, got {recurrence!r}")
+        self.encoder.lstm.recurrence = self.predictor.recurrence = recurrence
+        return self
+
     def _encode_lanes(
         self, lanes: torch.Tensor | None, lane_mask: torch.Tensor | None
     ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -167,7 +175,16 @@ class SAMMP(nn.Module):
         encoded = packing.unpack(self.lane_encoder(feats))
         return encoded.view(b, n_lanes, self.feature_size), real
 
-    def forward(
+    def forward(self, batch: SceneBatch, n_pred: int | None = None) -> torch.Tensor:
+        """Forecast mixtures of every vehicle of ``batch``: ``(B, V, T, M, 6)`` in the batch's
+        ego-centred frame (``forecast`` with the batch's ``hist`` (B, V, H, 2), ``hist_mask``
+        (B, V, H), ``agent_mask`` (B, V) and, when present, ``lanes`` (B, L, P, 2) and
+        ``lane_mask`` (B, L, P)). ``n_pred`` steps (default: the configured future)."""
+        return self.forecast(
+            batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask, n_pred
+        )
+
+    def forecast(
         self,
         hist: torch.Tensor,
         hist_mask: torch.Tensor,
@@ -176,7 +193,7 @@ class SAMMP(nn.Module):
         lane_mask: torch.Tensor | None = None,
         n_pred: int | None = None,
     ) -> torch.Tensor:
-        """Forecast mixtures of every vehicle.
+        """The tensor-level forward (``forward`` unpacks a ``SceneBatch`` into it).
 
         hist: ``(B, V, H, 2)`` [m], ego-centred, zero-filled where ``hist_mask`` (B, V, H) is
         False; agent_mask: ``(B, V)``, False for padding vehicles; lanes: ``(B, L, P, 2)`` [m]
@@ -224,27 +241,6 @@ class SAMMP(nn.Module):
         if rotation is not None:
             mixture = rotate_mixture(mixture, rotation.transpose(-1, -2))
         return mixture.contiguous()
-
-
-def _check_config(config: ModelConfig) -> None:
-    d = config.feature_size
-    checks = [
-        ("feature_size", d >= 1, "an integer >= 1"),
-        ("heads", config.heads >= 1 and d % config.heads == 0, f"a divisor of feature_size={d}"),
-        ("n_mix", config.n_mix >= 1, "an integer >= 1"),
-        ("sigma_min", config.sigma_min > 0, "a number > 0 [m]"),
-        ("decoder_hidden", config.decoder_hidden >= 1, "an integer >= 1"),
-        ("dropout", 0.0 <= config.dropout < 1.0, "a number in [0, 1)"),
-        ("input_scale_m", config.input_scale_m > 0, "a number > 0 [m]"),
-        (
-            "feature_size",
-            not config.lanes or d % 2 == 0,
-            "an even number with lanes = true (two LSTM directions of feature_size / 2)",
-        ),
-    ]
-    for key, ok, expected in checks:
-        if not ok:
-            raise ConfigError(f"model.{key}: expected {expected}, got {getattr(config, key)!r}")
 
 
 def build_model(config: ModelConfig, *, n_pred: int = 25, frame: Frame = "world") -> SAMMP:

@@ -18,11 +18,10 @@ import torch
 from matplotlib.patches import Circle, FancyArrowPatch
 from torch import nn
 
-from sammp_ext.data.dataset import SceneBatch
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.models.attention import MultiHeadSelfAttention
 from sammp_ext.plots._figure import TITLE_SIZE, new_figure, save_png, setup_top_view, to_view
 from sammp_ext.plots.scene import Scene, draw_lanes, draw_vehicles, vehicle_colors
-from sammp_ext.training.objective import forward
 
 MAX_WIDTH_PT = 6.0  # arrow width of weight 1 [pt]
 SELF_RADIUS_M = 3.0
@@ -69,7 +68,7 @@ def first_layer_attention(model: nn.Module, batch: SceneBatch) -> AttentionMaps:
     handle = layer.register_forward_pre_hook(capture, with_kwargs=True)
     try:
         with torch.no_grad():
-            forward(model, batch)
+            model(batch)
             weights = layer.weights(*seen["args"], **seen["kwargs"])
     finally:
         handle.remove()

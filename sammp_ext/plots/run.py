@@ -8,13 +8,14 @@ from pathlib import Path
 from sammp_ext.agreement import check_run_on_cache
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import ConfigError, DataError
-from sammp_ext.forecaster import Forecaster
+from sammp_ext.inference.forecaster import Forecaster
+from sammp_ext.inference.loading import load_trained
+from sammp_ext.metrics_log import METRICS, read_metrics
 from sammp_ext.plots.attention import first_layer_attention, plot_attention
 from sammp_ext.plots.curves import plot_curves
 from sammp_ext.plots.density import plot_density
 from sammp_ext.plots.scene import Scene
 from sammp_ext.plots.trajectories import plot_trajectories
-from sammp_ext.training.metrics_log import METRICS, read_metrics
 
 SCENE_FIGURES = ("attention", "density", "trajectories")
 
@@ -37,10 +38,9 @@ def plot_scene(
     ego); ``steps`` the forecast steps of the density (0-based; default all)."""
     if kind not in SCENE_FIGURES:
         raise ConfigError(f"plot: unknown figure {kind!r}; expected one of {SCENE_FIGURES}")
-    forecaster = Forecaster.from_checkpoint(run, device=device)
-    check_run_on_cache(
-        run, forecaster.config, cache, "plot", allow_missing_lanes=allow_missing_lanes
-    )
+    trained = load_trained(run, map_location=device)
+    check_run_on_cache(trained, cache, "plot", allow_missing_lanes=allow_missing_lanes)
+    forecaster = Forecaster(trained.model, trained.config, device=device)
     dataset = SceneDataset(
         cache, split, lanes=forecaster.lanes, lanes_config=forecaster.config.lanes
     )

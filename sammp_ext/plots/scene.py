@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Rectangle
 
-from sammp_ext.data.dataset import SceneBatch
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.plots._figure import to_view
 
 CAR_LENGTH_M = 4.5

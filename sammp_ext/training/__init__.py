@@ -1,24 +1,10 @@
-"""Training: ``train`` (resumable, single- or multi-process), checkpoints and ``load_model``.
+"""Training: ``train`` (resumable, single- or multi-process) and ``train_runs`` (several
+runs side by side). A trained run is loaded with ``sammp_ext.inference.load_trained``.
 
 See docs/training.md for the run folder, resuming and multi-process launch with torchrun.
 """
 
-from sammp_ext.training.checkpoint import (
-    Checkpoint,
-    CheckpointError,
-    CheckpointMismatch,
-    load_checkpoint,
-    load_model,
-)
+from sammp_ext.training.parallel import train_runs
 from sammp_ext.training.trainer import TrainingDiverged, TrainResult, train
 
-__all__ = [
-    "Checkpoint",
-    "CheckpointError",
-    "CheckpointMismatch",
-    "TrainResult",
-    "TrainingDiverged",
-    "load_checkpoint",
-    "load_model",
-    "train",
-]
+__all__ = ["TrainResult", "TrainingDiverged", "train", "train_runs"]

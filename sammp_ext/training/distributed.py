@@ -16,7 +16,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
-from sammp_ext.errors import ConfigError
+from sammp_ext.inference.device import resolve_device
 
 
 @dataclass(frozen=True)
@@ -57,31 +57,6 @@ class DistContext:
         box = [obj if self.is_main else None]
         dist.broadcast_object_list(box, src=0)
         return box[0]
-
-
-def resolve_device(spec: str, local_rank: int = 0) -> torch.device:
-    """``train.device`` -> a device: ``auto`` is CUDA when present, else the CPU; a bare
-    ``cuda`` is the process's local GPU. An unavailable device is a ConfigError."""
-    if spec == "auto":
-        spec = "cuda" if torch.cuda.is_available() else "cpu"
-    bad = ConfigError(f"train.device: expected auto, cpu, cuda or cuda:N, got {spec!r}")
-    try:
-        device = torch.device(spec)
-    except RuntimeError as exc:
-        raise bad from exc
-    if device.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ConfigError(f"train.device = {spec!r}, but torch finds no CUDA device")
-        index = local_rank if device.index is None else device.index
-        if index >= torch.cuda.device_count():
-            raise ConfigError(
-                f"train.device = {spec!r}: GPU {index} asked for, "
-                f"{torch.cuda.device_count()} visible"
-            )
-        return torch.device("cuda", index)
-    if device.type != "cpu":
-        raise bad
-    return device
 
 
 @contextmanager

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from sammp_ext.data.dataset import SceneBatch
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.losses import mixture_nll
 
 
@@ -23,15 +23,10 @@ def loss_mask(batch: SceneBatch) -> Tensor:
     return batch.fut_mask & batch.agent_mask[..., None]
 
 
-def forward(model: nn.Module, batch: SceneBatch) -> Tensor:
-    """The model's mixture ``(B, V, T, M, 6)`` for a batch (lanes when the batch has them)."""
-    return model(batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask)
-
-
 def batch_nll(model: nn.Module, batch: SceneBatch, *, sigma_min: float) -> tuple[Tensor, Tensor]:
     """Sum of the mixture NLL over the valid future steps of all real vehicles, and their
     count: two scalars (the sum carries the gradient)."""
     mask = loss_mask(batch)
-    mixture = forward(model, batch)
+    mixture = model(batch)
     nll = mixture_nll(mixture, batch.fut, mask, sigma_min=sigma_min, reduction="sum")
     return nll, mask.sum()

@@ -29,26 +29,26 @@ from tqdm import tqdm
 
 from sammp_ext.agreement import check_lanes, check_protocol, check_same_data, data_identity
 from sammp_ext.config import Config, write_config
-from sammp_ext.data.dataset import SceneBatch, SceneDataset, collate_scenes
+from sammp_ext.data.batch import SceneBatch, collate_scenes
+from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import ConfigError, DataError, SammpError
-from sammp_ext.io import check_folder_path, folder_lock
-from sammp_ext.models import model_for
-from sammp_ext.training.checkpoint import (
+from sammp_ext.inference.checkpoint import (
     BEST,
     LAST,
     Checkpoint,
     CheckpointError,
     CheckpointMismatch,
-    check_init,
-    check_resumable,
     checkpoint_of_run,
     load_checkpoint,
     load_state,
     save_checkpoint,
 )
+from sammp_ext.io import check_folder_path, folder_lock
+from sammp_ext.metrics_log import MetricsLog
+from sammp_ext.models import model_for
 from sammp_ext.training.distributed import DistContext, distributed
-from sammp_ext.training.metrics_log import MetricsLog
 from sammp_ext.training.objective import batch_nll, to_device
+from sammp_ext.training.resume import check_init, check_resumable
 from sammp_ext.training.rng import capture_rng, restore_rng, seed_all
 from sammp_ext.training.sampler import TrainBatches, derive_seed, global_batch_count
 from sammp_ext.training.schedule import learning_rate

@@ -9,7 +9,8 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from sammp_ext.config import Config
-from sammp_ext.data.dataset import SceneDataset, collate_scenes
+from sammp_ext.data.batch import collate_scenes
+from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.training.distributed import DistContext
 from sammp_ext.training.objective import batch_nll, to_device
 from sammp_ext.training.sampler import ValBatches

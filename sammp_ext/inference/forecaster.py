@@ -27,16 +27,16 @@ import torch
 from lanes import Centerline
 from lanes.window import LaneWindows
 from sammp_ext.config import Config
-from sammp_ext.data.dataset import SceneBatch
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.data.scenes import frame_step
 from sammp_ext.data.schema import make_tracks_table
 from sammp_ext.data.sources import read_source
 from sammp_ext.data.sources._parse import numeric_column
 from sammp_ext.errors import DataError
+from sammp_ext.inference.loading import load_model
 from sammp_ext.io import atomic_path
+from sammp_ext.models import SAMMP
 from sammp_ext.track import TRACK_SCHEMA, TrackedBatch, track_batch, tracked_rows
-from sammp_ext.training.checkpoint import load_model
-from sammp_ext.training.objective import forward
 from sammp_ext.trajectories import TrackingParams, Trajectories, TrajectoryBatch
 
 Tracks: TypeAlias = np.ndarray | pa.Table | str | Path
@@ -147,7 +147,7 @@ class Forecaster:
 
     def __init__(
         self,
-        model: torch.nn.Module,
+        model: SAMMP,
         config: Config,
         *,
         device: str | torch.device = "cpu",
@@ -248,7 +248,7 @@ class Forecaster:
         if len(batch) != 1:
             raise DataError(f"predict_batch: expected a batch of one scene, got {len(batch)}")
         with torch.no_grad():
-            mixture = forward(self.model, batch.to(self.device)).cpu().double()
+            mixture = self.model(batch.to(self.device)).cpu().double()
         real = batch.agent_mask.cpu()
         tracked = track_batch(mixture, real, self.tracking)
         origin = batch.origin[0].cpu().double().numpy()

@@ -1,9 +1,10 @@
-"""Training checkpoints: written atomically, read with ``weights_only=True`` only.
+"""The checkpoint file: written atomically by training, read with ``weights_only=True`` only.
 
 A checkpoint holds tensors and plain Python values, never code: the config as nested dicts,
 random states as lists and tensors. ``last.pt`` is refreshed during training and at every
 epoch end, ``best.pt`` when the validation MNLL improves; both are complete (a run can
-resume from either). ``load_model`` rebuilds a trained model for evaluation or prediction.
+resume from either). ``sammp_ext.inference.load_trained`` rebuilds a trained model from one;
+the checks of resuming and fine-tuning are training's (``sammp_ext.training.resume``).
 """
 
 from __future__ import annotations
@@ -19,31 +20,10 @@ from torch import nn
 from sammp_ext.config import Config, ModelConfig, from_dict, to_dict
 from sammp_ext.errors import SammpError
 from sammp_ext.io import atomic_path
-from sammp_ext.models import model_for
 
 FORMAT = "sammp-ext-checkpoint"
 VERSION = 3  # 2: no scheduler state; 3: model.means, scenes.frame
 LAST, BEST = "last.pt", "best.pt"
-
-# Keys a resumed run may change: they do not alter the weights it reaches.
-RESUMABLE_CHANGES = frozenset(
-    {
-        "train.epochs",
-        "train.device",
-        "train.out",
-        "train.num_workers",
-        "train.threads",
-        "train.log_every",
-        "train.max_val_batches",
-        "train.init",  # the weights come from the checkpoint; the run keeps its own init
-    }
-)
-# [model] keys a fine-tuned run (train.init) may set apart from the run it starts from: they
-# change neither the parameters' shapes nor what the weights compute. Any other difference
-# (the kind, sizes, heads, layers, input scale) is refused.
-INIT_FREE_MODEL_KEYS = frozenset({"model.dropout", "model.sigma_min", "model.most_probable"})
-# Sections that define the experiment a resumed run continues ([data] holds paths only).
-RESUME_SECTIONS = ("model", "train", "scenes", "lanes")
 
 
 class CheckpointError(SammpError):
@@ -111,8 +91,8 @@ def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
     """Write ``checkpoint`` to ``path`` through a synced temporary file and a rename, so that
     a kill at any moment leaves the previous file or the new one, never a torn one."""
     path = Path(path)
-    with atomic_path(path, sync=True) as tmp:
-        torch.save(checkpoint.payload(), tmp)
+    with atomic_path(path, sync=True) as tmp, tmp.open("wb") as fh:
+        torch.save(checkpoint.payload(), fh)
     return path
 
 
@@ -181,7 +161,7 @@ def config_differences(saved: Config, current: Config, sections: tuple[str, ...]
     return [d for s in sections for d in _section_differences(s, a[s], b[s])]
 
 
-def _mismatch(checkpoint: Checkpoint, what: str, diffs: list[str]) -> CheckpointMismatch:
+def mismatch(checkpoint: Checkpoint, what: str, diffs: list[str]) -> CheckpointMismatch:
     return CheckpointMismatch(
         f"{checkpoint.path}: checkpoint does not match {what}: " + "; ".join(diffs)
     )
@@ -191,47 +171,14 @@ def check_model_config(checkpoint: Checkpoint, config: ModelConfig) -> None:
     """Refuse a checkpoint of another model kind or architecture than ``config``."""
     expected = model_kind(config)
     if checkpoint.model_kind != expected:
-        raise _mismatch(
+        raise mismatch(
             checkpoint,
             "the model asked for",
             [f"model kind: checkpoint {checkpoint.model_kind!r}, config {expected!r}"],
         )
     diffs = _section_differences("model", asdict(checkpoint.config.model), asdict(config))
     if diffs:
-        raise _mismatch(checkpoint, "the model asked for", diffs)
-
-
-def check_resumable(checkpoint: Checkpoint, config: Config) -> None:
-    """Refuse to resume from a checkpoint of another experiment: model kind, architecture,
-    training hyperparameters, scene protocol or lane windows (all but RESUMABLE_CHANGES)."""
-    check_model_config(checkpoint, config.model)
-    diffs = [
-        d
-        for d in config_differences(checkpoint.config, config, RESUME_SECTIONS)
-        if d.split(":", 1)[0] not in RESUMABLE_CHANGES
-    ]
-    if diffs:
-        raise _mismatch(checkpoint, "the config of the run to resume", diffs)
-
-
-def check_init(checkpoint: Checkpoint, config: ModelConfig, run_dir: str | Path) -> None:
-    """Refuse to start the run ``run_dir`` of model ``config`` from ``checkpoint``'s weights
-    (``train.init``) unless kind and architecture agree (all but INIT_FREE_MODEL_KEYS)."""
-    init, this = asdict(checkpoint.config.model), asdict(config)
-    diffs = [
-        f"model.{key}: init {init.get(key)!r}, this run {this.get(key)!r}"
-        for key in sorted(set(init) | set(this))
-        if init.get(key) != this.get(key) and f"model.{key}" not in INIT_FREE_MODEL_KEYS
-    ]
-    if checkpoint.model_kind != model_kind(config):
-        diffs.insert(
-            0, f"model kind: init {checkpoint.model_kind!r}, this run {model_kind(config)!r}"
-        )
-    if diffs:
-        raise CheckpointMismatch(
-            f"train.init: the model of {checkpoint.path} does not match the model of the run "
-            f"{run_dir}: " + "; ".join(diffs)
-        )
+        raise mismatch(checkpoint, "the model asked for", diffs)
 
 
 def load_state(model: nn.Module, checkpoint: Checkpoint) -> None:
@@ -255,15 +202,3 @@ def checkpoint_of_run(run_dir_or_checkpoint: str | Path) -> Path:
         if (path / name).is_file():
             return path / name
     raise CheckpointError(f"{path}: run folder holds neither {BEST} nor {LAST}")
-
-
-def load_model(
-    run_dir_or_checkpoint: str | Path, *, map_location: str | torch.device = "cpu"
-) -> tuple[nn.Module, Config]:
-    """The trained model (in eval mode, on ``map_location``) and the config it was trained with,
-    from a checkpoint file or a run folder (its ``best.pt``, else ``last.pt``)."""
-    checkpoint = load_checkpoint(checkpoint_of_run(run_dir_or_checkpoint), map_location="cpu")
-    config = checkpoint.config
-    model = model_for(config)
-    load_state(model, checkpoint)
-    return model.to(map_location).eval(), config

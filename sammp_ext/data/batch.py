@@ -1,0 +1,129 @@
+"""``SceneBatch``: B padded scenes, the one input type of the model, with the two builders
+that the dataset and the ``Forecaster`` share: ``collate_scenes`` and ``lane_window_batch``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from lanes.window import LaneWindows
+from sammp_ext.config import LanesConfig
+
+
+@dataclass
+class SceneBatch:
+    """B scenes of at most V vehicles (the ego first), padded.
+
+    ``hist`` (B, V, H, 2) float32 [m] and ``fut`` (B, V, F, 2), relative to the ego's
+    position at t0, zeros where missing; ``hist_mask`` (B, V, H), ``fut_mask`` (B, V, F)
+    and ``agent_mask`` (B, V) bool (True = real); ``ego_index`` (B,) long (always 0);
+    ``origin`` (B, 2) float64 the ego's position at t0 in the recording frame;
+    ``scene_id`` (B,) long; ``vehicle_id`` (B, V) long (-1 for padding). With lanes:
+    ``lanes`` (B, L, P, 2) float32 relative to ``origin`` and ``lane_mask`` (B, L, P) bool,
+    L the largest lane count in the batch (possibly 0).
+    """
+
+    hist: torch.Tensor
+    hist_mask: torch.Tensor
+    fut: torch.Tensor
+    fut_mask: torch.Tensor
+    agent_mask: torch.Tensor
+    ego_index: torch.Tensor
+    origin: torch.Tensor
+    scene_id: torch.Tensor
+    vehicle_id: torch.Tensor
+    lanes: torch.Tensor | None = None
+    lane_mask: torch.Tensor | None = None
+
+    def _map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> SceneBatch:
+        values: dict[str, Any] = {
+            f.name: None if (v := getattr(self, f.name)) is None else fn(v)
+            for f in dataclasses.fields(self)
+        }
+        return SceneBatch(**values)
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> SceneBatch:
+        """A copy on ``device``."""
+        return self._map(lambda t: t.to(device, non_blocking=non_blocking))
+
+    def pin_memory(self) -> SceneBatch:
+        """Page-locked copy (DataLoader(pin_memory=True) calls this)."""
+        return self._map(lambda t: t.pin_memory())
+
+    def __len__(self) -> int:
+        return int(self.hist.shape[0])
+
+
+def _pad_cat(tensors: Sequence[torch.Tensor], dims: Sequence[int]) -> torch.Tensor:
+    """Concatenate along dim 0 after zero-padding ``dims`` to their largest size."""
+    sizes = {d: max(int(t.shape[d]) for t in tensors) for d in dims}
+    padded = []
+    for t in tensors:
+        shape = list(t.shape)
+        for d, size in sizes.items():
+            shape[d] = size
+        out = t.new_zeros(shape)
+        out[tuple(slice(0, s) for s in t.shape)] = t
+        padded.append(out)
+    return torch.cat(padded, dim=0)
+
+
+def collate_scenes(items: SceneBatch | Sequence[SceneBatch]) -> SceneBatch:
+    """DataLoader ``collate_fn``: a batch from ``__getitems__`` passes through; a list of
+    batches (e.g. single scenes from ``__getitem__``) is padded and concatenated."""
+    if isinstance(items, SceneBatch):
+        return items
+    items = list(items)
+    if not items:
+        raise ValueError("collate_scenes: no scenes to collate")
+    if len(items) == 1:
+        return items[0]
+    values: dict[str, torch.Tensor | None] = {}
+    for f in dataclasses.fields(SceneBatch):
+        parts = [getattr(b, f.name) for b in items]
+        if any(p is None for p in parts):
+            values[f.name] = None
+            continue
+        if f.name == "vehicle_id":
+            parts = [p + 1 for p in parts]  # pad with -1, not 0
+        ndim = parts[0].dim()
+        cat = _pad_cat(parts, range(1, min(ndim, 3)))
+        values[f.name] = cat - 1 if f.name == "vehicle_id" else cat
+    return SceneBatch(**values)  # type: ignore[arg-type]
+
+
+def lane_window_batch(
+    groups: Sequence[tuple[LaneWindows, np.ndarray]], origin: np.ndarray, config: LanesConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lane windows of B scenes, as the model reads them.
+
+    ``groups``: ``(windows, scenes)`` pairs, the lane geometry of the scenes ``scenes`` (indices
+    into the batch; scenes in no group get no lanes); ``origin`` (B, 2) [m] each scene's ego
+    position at t0 in the geometry's frame. Returns lanes (B, L, P, 2) float32 relative to
+    ``origin`` and their mask (B, L, P) bool, nearest lanes first, L the largest lane count
+    over the batch (``config``'s window: behind, ahead, points, max distance, max lanes).
+    """
+    parts = []
+    for windows, sel in groups:
+        pts, mask, lane_index = windows.windows(
+            origin[sel],
+            behind_m=config.behind_m,
+            ahead_m=config.ahead_m,
+            points=config.points,
+            max_distance_m=config.max_distance_m,
+            max_lanes=config.max_lanes,
+        )
+        parts.append((sel, pts, mask, int((lane_index >= 0).sum(axis=1).max())))
+    num = max((p[3] for p in parts), default=0)
+    lanes = np.zeros((len(origin), num, config.points, 2), dtype=np.float32)
+    lane_mask = np.zeros((len(origin), num, config.points), dtype=bool)
+    for sel, pts, mask, _ in parts:
+        lanes[sel] = pts[:, :num]
+        lane_mask[sel] = mask[:, :num]
+    return lanes, lane_mask
