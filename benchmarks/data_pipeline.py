@@ -229,7 +229,7 @@ def phase_loader(cache: str, batches: int) -> dict[str, Any]:
     from torch.utils.data import DataLoader
 
     from sammp_ext.data.batch import collate_scenes
-    from sammp_ext.data.cache import read_scenes, read_tracks
+    from sammp_ext.data.cache import read_cache_tracks, read_scenes
     from sammp_ext.data.dataset import SceneDataset
 
     torch.set_num_threads(1)
@@ -259,7 +259,7 @@ def phase_loader(cache: str, batches: int) -> dict[str, Any]:
             break
     dataloader = n * BATCH / (time.perf_counter() - start)
 
-    tr = read_tracks(cache)
+    tr = read_cache_tracks(cache)
     keys = zip(
         tr["recording"].to_pylist(),
         tr["vehicle_id"].to_pylist(),

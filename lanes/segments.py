@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 import shapely
@@ -50,7 +51,7 @@ def rank_in_runs(keys: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     starts = _group_starts(keys)
     sizes = np.diff(np.append(starts, len(keys)))
-    return np.arange(len(keys)) - np.repeat(starts, sizes)
+    return cast(np.ndarray, np.arange(len(keys)) - np.repeat(starts, sizes))
 
 
 class SegmentSet:
@@ -104,13 +105,13 @@ class SegmentSet:
         wx, wy = px - self.ax[seg], py - self.ay[seg]
         vx, vy = self.vx[seg], self.vy[seg]
         t = np.clip((wx * vx + wy * vy) * self.inv_len2[seg], 0.0, 1.0)
-        return np.hypot(wx - t * vx, wy - t * vy)
+        return cast(np.ndarray, np.hypot(wx - t * vx, wy - t * vy))
 
     def _distance_to_all(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         """Distance of points (B,) to every segment -> (B, M), by broadcasting."""
         wx, wy = px[:, None] - self.ax, py[:, None] - self.ay
         t = np.clip((wx * self.vx + wy * self.vy) * self.inv_len2, 0.0, 1.0)
-        return np.hypot(wx - t * self.vx, wy - t * self.vy)
+        return cast(np.ndarray, np.hypot(wx - t * self.vx, wy - t * self.vy))
 
     def frenet(
         self, px: np.ndarray, py: np.ndarray, seg: np.ndarray

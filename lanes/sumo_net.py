@@ -18,6 +18,7 @@ import xml.parsers.expat
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -79,7 +80,7 @@ class _NetParser:
     def _number(self, attrs: dict[str, str], tag: str, key: str, kind: type) -> float | int:
         text = self._attr(attrs, tag, key)
         try:
-            return kind(text)
+            return cast(float | int, kind(text))
         except ValueError:
             raise self.error(
                 f"<{tag}> attribute {key}={text!r}: expected {kind.__name__}"

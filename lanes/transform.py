@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -43,7 +44,7 @@ class RigidTransform:
     def apply(self, points: np.ndarray) -> np.ndarray:
         """``points`` (..., 2) -> (..., 2)."""
         pts = np.asarray(points, dtype=np.float64)
-        return pts @ self.rotation.T + np.asarray(self.translation)
+        return cast(np.ndarray, pts @ self.rotation.T + np.asarray(self.translation))
 
     def inverse(self) -> RigidTransform:
         back = -(self.rotation.T @ np.asarray(self.translation))

@@ -21,6 +21,7 @@ from sammp_ext.config import Config
 from sammp_ext.errors import SammpError
 
 if TYPE_CHECKING:
+    from sammp_ext.data.manifest import Manifest
     from sammp_ext.inference.loading import TrainedModel
 
 MODEL_PROTOCOL_KEYS = ("rate_hz", "history", "future")
@@ -30,13 +31,13 @@ class DataMismatch(SammpError):
     """A trained model and a cache (or a run and its cache) do not belong together."""
 
 
-def data_identity(manifest: Mapping[str, Any]) -> dict[str, Any]:
+def data_identity(manifest: Manifest) -> dict[str, Any]:
     """What a checkpoint records of its training cache: fingerprint and protocol."""
-    return {"fingerprint": manifest["fingerprint"], "protocol": manifest["protocol"]}
+    return {"fingerprint": manifest.fingerprint, "protocol": manifest.protocol}
 
 
 def check_protocol(
-    trained: Mapping[str, Any] | None, manifest: Mapping[str, Any], cache: str | Path, what: str
+    trained: Mapping[str, Any] | None, manifest: Manifest, cache: str | Path, what: str
 ) -> None:
     """Refuse ``cache`` (its ``manifest``) for a model trained on ``trained`` (its checkpoint's
     ``data_identity``; None for a checkpoint from before it was recorded: nothing to compare)
@@ -44,7 +45,7 @@ def check_protocol(
     if trained is None:
         return
     for key in MODEL_PROTOCOL_KEYS:
-        mine, theirs = trained["protocol"]["scenes"].get(key), manifest["protocol"]["scenes"][key]
+        mine, theirs = trained["protocol"]["scenes"].get(key), manifest.protocol["scenes"][key]
         if mine != theirs:
             raise DataMismatch(
                 f"{what}: scenes.{key}: the model was trained on scenes with {mine}, the cache "
@@ -54,30 +55,25 @@ def check_protocol(
 
 
 def check_same_data(
-    trained: Mapping[str, Any] | None, manifest: Mapping[str, Any], cache: str | Path, what: str
+    trained: Mapping[str, Any] | None, manifest: Manifest, cache: str | Path, what: str
 ) -> None:
     """Refuse to resume on another cache than the one the run started on."""
     if trained is None:
         return
-    if trained["fingerprint"] != manifest["fingerprint"]:
+    if trained["fingerprint"] != manifest.fingerprint:
         raise DataMismatch(
             f"{what}: the run was trained on a cache with fingerprint "
-            f"{trained['fingerprint'][:12]}, {cache} has {manifest['fingerprint'][:12]}; "
+            f"{trained['fingerprint'][:12]}, {cache} has {manifest.fingerprint[:12]}; "
             "expected the same data to resume (rebuilt or edited since?). Start a new run, "
             "or fine-tune from this one with --init"
         )
 
 
-def cache_has_lanes(manifest: Mapping[str, Any]) -> bool:
-    """Whether any recording of the cache has lane centerlines."""
-    return any(r.get("centerlines", 0) for r in manifest["recordings"])
-
-
 def check_lanes(
-    config: Config, manifest: Mapping[str, Any], cache: str | Path, what: str, *, allow: bool
+    config: Config, manifest: Manifest, cache: str | Path, what: str, *, allow: bool
 ) -> None:
     """Refuse a lane model on a cache without centerlines, unless ``allow``."""
-    if config.model.lanes and not allow and not cache_has_lanes(manifest):
+    if config.model.lanes and not allow and not manifest.has_lanes:
         raise DataMismatch(
             f"{what}: the lane-attention model needs lane centerlines, and no recording of "
             f"{cache} has any; expected a cache with lanes (lanes.estimate_centerlines = true "
@@ -91,7 +87,7 @@ def check_run_on_cache(
 ) -> None:
     """The checks of a trained model (``sammp_ext.inference.load_trained``) that is about to
     forecast on ``cache``: ``check_protocol`` and ``check_lanes``."""
-    from sammp_ext.data.cache import read_manifest
+    from sammp_ext.data.manifest import read_manifest
 
     manifest = read_manifest(cache)
     where = f"{what} {trained.checkpoint}"

@@ -10,8 +10,12 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from sammp_ext.errors import SammpError
+
+if TYPE_CHECKING:
+    from sammp_ext.config import Config
 
 
 def _number(kind: type, rule: str, holds: Callable[[float], bool]) -> Callable[[str], float]:
@@ -20,7 +24,7 @@ def _number(kind: type, rule: str, holds: Callable[[float], bool]) -> Callable[[
 
     def parse(text: str) -> float:
         try:
-            value = kind(text)
+            value: float = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(
                 f"expected {kind.__name__} {rule}, got {text!r}"
@@ -55,7 +59,7 @@ def _add_config_args(p: argparse.ArgumentParser, *, required: bool = False) -> N
     )
 
 
-def _config_from_args(args: argparse.Namespace, **extra: object):
+def _config_from_args(args: argparse.Namespace, **extra: object) -> Config:
     """The config named by --config (or the defaults), with --set and subcommand flags applied."""
     from sammp_ext.config import load_config
 
@@ -589,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return args.handler(args)
+        return cast(int, args.handler(args))
     except SammpError as exc:
         print(f"sammp-ext {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -64,7 +64,9 @@ class EvaluationResult:
         """``{"horizons_s": [...], "rows": {NAME: {"mnll": [...], "rmse": ...}}}``; NaN
         (a horizon with nothing to score) becomes null."""
 
-        def plain(rows: dict[str, dict[str, dict[str, list[float]]]], keys: Sequence[str]):
+        def plain(
+            rows: dict[str, dict[str, dict[str, list[float]]]], keys: Sequence[str]
+        ) -> dict[str, dict[str, list[float | None]]]:
             return {
                 name: {k: [_finite_or_none(v) for v in row[group][k]] for k in keys}
                 for name, row in rows.items()

@@ -26,7 +26,7 @@ from sammp_ext.inference.loading import load_trained
 from sammp_ext.io import atomic_path
 from sammp_ext.trajectories import TrackingParams, TrajectoryBatch, track_modes_batch
 
-TRACK_SCHEMA = pa.schema(
+TRAJECTORY_SCHEMA = pa.schema(
     [
         ("scene_id", pa.int64()),
         ("agent", pa.int32()),
@@ -73,7 +73,7 @@ def track_batch(
 
 
 def tracked_rows(tracked: TrackedBatch, batch: SceneBatch, rate_hz: float) -> pa.Table:
-    """``TRACK_SCHEMA`` rows of a tracked batch, in the recording frame."""
+    """``TRAJECTORY_SCHEMA`` rows of a tracked batch, in the recording frame."""
     traj = tracked.trajectories
     n_rows, steps = traj.positions.shape[:2]
     offsets = traj.offsets
@@ -103,7 +103,7 @@ def tracked_rows(tracked: TrackedBatch, batch: SceneBatch, rate_hz: float) -> pa
         "sigma_y": sy.ravel(),
         "rho": rho.ravel(),
     }
-    return pa.table(columns, schema=TRACK_SCHEMA)
+    return pa.table(columns, schema=TRAJECTORY_SCHEMA)
 
 
 def track_split(
@@ -130,7 +130,7 @@ def track_split(
     rate_hz = dataset.scenes_config.rate_hz
     out = Path(out)
     with atomic_path(out) as tmp, torch.no_grad():
-        with pq.ParquetWriter(tmp, TRACK_SCHEMA, compression="zstd") as writer:
+        with pq.ParquetWriter(tmp, TRAJECTORY_SCHEMA, compression="zstd") as writer:
             for batch in iter_batches(
                 dataset, batch_size, limit=max_batches, progress=progress, desc=f"tracking {split}"
             ):

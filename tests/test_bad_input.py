@@ -15,7 +15,7 @@ from source_tables import assert_same_table
 
 from sammp_ext.data.sources.deo_mat import read_deo_mat
 from sammp_ext.data.sources.ngsim import read_ngsim
-from sammp_ext.data.sources.tracks import read_tracks
+from sammp_ext.data.sources.tracks import read_tracks_file
 from sammp_ext.errors import DataError
 
 PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x01\x00\x00\x00\x01\x08\x06\x00\x00\x00"
@@ -58,7 +58,7 @@ def ngsim(path: Path) -> None:
 
 
 def tracks(path: Path) -> None:
-    read_tracks(path, hz=10.0)
+    read_tracks_file(path, hz=10.0)
 
 
 # NGSIM raw text ------------------------------------------------------------------------------
@@ -304,8 +304,8 @@ def test_unsorted_rows_are_sorted(tmp_path: Path) -> None:
     write(tmp_path / "a.csv", "frame,vehicle_id,x,y\n" + "\n".join(rows) + "\n")
     random.Random(0).shuffle(rows)
     write(tmp_path / "b.csv", "frame,vehicle_id,x,y\n" + "\n".join(rows) + "\n")
-    (a,) = read_tracks(tmp_path / "a.csv")
-    (b,) = read_tracks(tmp_path / "b.csv")
+    (a,) = read_tracks_file(tmp_path / "a.csv")
+    (b,) = read_tracks_file(tmp_path / "b.csv")
     assert_same_table(a.tracks.drop_columns(["recording"]), b.tracks.drop_columns(["recording"]))
     key = list(zip(a.tracks["vehicle_id"].to_pylist(), a.tracks["frame"].to_pylist(), strict=True))
     assert key == sorted(key)

@@ -18,13 +18,8 @@ from synthetic_tracks import driving
 
 from sammp_ext.config import Config, DataConfig, LanesConfig, ScenesConfig
 from sammp_ext.data import cache as cache_mod
-from sammp_ext.data.cache import (
-    SCHEMA_VERSION,
-    read_lanes,
-    read_manifest,
-    read_scenes,
-    read_tracks,
-)
+from sammp_ext.data.cache import read_cache_tracks, read_lanes, read_scenes
+from sammp_ext.data.manifest import SCHEMA_VERSION, read_manifest
 from sammp_ext.data.prepare import prepare, prepare_from_config
 from sammp_ext.data.scenes import SPLITS, build_scenes
 from sammp_ext.data.schema import Recording
@@ -68,7 +63,7 @@ def test_round_trip(tmp_path: Path, source: Path) -> None:
     recs = recordings()
     built = [build_scenes(r, SCENES, LANES) for r in recs]
 
-    tracks = read_tracks(out)
+    tracks = read_cache_tracks(out)
     assert tracks.num_rows == sum(r.num_rows for r in recs)
     for index, (rec, b) in enumerate(zip(recs, built, strict=True)):
         mine = tracks.filter(np.asarray(tracks["recording"]) == index)
@@ -76,7 +71,7 @@ def test_round_trip(tmp_path: Path, source: Path) -> None:
         assert np.array_equal(mine["frame"].to_numpy(), rec.tracks["frame"].to_numpy())
         # float32 relative to the recording's origin, the rounded middle of its positions
         x, y = rec.tracks["x"].to_numpy(), rec.tracks["y"].to_numpy()
-        x0, y0 = read_manifest(out)["recordings"][index]["origin"]
+        x0, y0 = read_manifest(out).recordings[index].origin
         assert (x0, y0) == (np.round((x.min() + x.max()) / 2), np.round((y.min() + y.max()) / 2))
         assert np.array_equal(mine["x"].to_numpy(), (x - x0).astype(np.float32))
         assert np.array_equal(mine["y"].to_numpy(), (y - y0).astype(np.float32))
@@ -111,21 +106,21 @@ def test_manifest(tmp_path: Path, source: Path) -> None:
     result, _ = build(out, source)
     manifest = read_manifest(out)
     assert manifest == result.manifest
-    assert manifest["schema_version"] == SCHEMA_VERSION
-    assert manifest["units"] == {"length": "m", "time": "s"}
+    assert manifest.schema_version == SCHEMA_VERSION
+    assert manifest.units == {"length": "m", "time": "s"}
     # scenes.frame is applied by the model, not stored in the cache: no rebuild for it
     cache_time = {k: v for k, v in dataclasses.asdict(SCENES).items() if k != "frame"}
-    assert manifest["protocol"] == {"scenes": cache_time, "lanes": dataclasses.asdict(LANES)}
-    (entry,) = manifest["sources"]
+    assert manifest.protocol == {"scenes": cache_time, "lanes": dataclasses.asdict(LANES)}
+    (entry,) = manifest.sources
     assert entry["bytes"] == source.stat().st_size
     assert entry["sha256"] == hashlib.sha256(source.read_bytes()).hexdigest()
-    assert [r["name"] for r in manifest["recordings"]] == ["a", "b"]
-    assert manifest["recordings"][0]["step"] == 2
-    assert set(manifest["counts"]) == set(SPLITS)
+    assert [r.name for r in manifest.recordings] == ["a", "b"]
+    assert manifest.recordings[0].step == 2
+    assert set(manifest.counts) == set(SPLITS)
     for split in SPLITS:
         table = read_scenes(out, split)
         vehicles = np.array([len(v) + 1 for v in table["neighbour_ids"].to_pylist()])
-        summary = manifest["summary"][split]
+        summary = manifest.summary[split]
         assert summary["scenes"] == table.num_rows
         assert summary["vehicles_max"] == vehicles.max()
         assert summary["vehicles_mean"] == pytest.approx(vehicles.mean())
@@ -150,7 +145,7 @@ def test_lanes_per_scene_counts_centerlines_within_reach(tmp_path: Path, source:
         got = np.concatenate([read_scenes(result.out, s)["lanes"].to_numpy() for s in SPLITS])
         order = np.concatenate([np.flatnonzero(b.split == c) for c in range(3)])
         assert np.array_equal(got, cap[order])
-        assert result.manifest["summary"]["train"]["lanes_max"] == cap[b.split == 0].max()
+        assert result.manifest.summary["train"]["lanes_max"] == cap[b.split == 0].max()
 
 
 def test_rerun_skips_and_changes_rebuild(tmp_path: Path, source: Path) -> None:
@@ -160,13 +155,13 @@ def test_rerun_skips_and_changes_rebuild(tmp_path: Path, source: Path) -> None:
     again, calls = build(out, source)
     assert again.skipped and calls == 0  # the reader is not even called
     assert "up to date" in again.message
-    assert again.manifest["created"] == first.manifest["created"]
+    assert again.manifest.created == first.manifest.created
 
     wider = dataclasses.replace(SCENES, neighbour_range_m=40.0)
     changed, calls = build(out, source, wider)
     assert not changed.skipped and calls == 1
-    assert read_manifest(out)["protocol"]["scenes"]["neighbour_range_m"] == 40.0
-    assert changed.manifest["fingerprint"] != first.manifest["fingerprint"]
+    assert read_manifest(out).protocol["scenes"]["neighbour_range_m"] == 40.0
+    assert changed.manifest.fingerprint != first.manifest.fingerprint
 
     source.write_text("other content\n")
     edited, calls = build(out, source, wider)
@@ -228,7 +223,7 @@ def test_killed_build_leaves_only_a_hidden_folder_that_the_next_build_removes(
     stale = tmp_path / f".cache.building-{int(gone.stdout)}-dead"
     stale.mkdir()
     (stale / "tracks.parquet").write_bytes(b"half")
-    assert read_manifest(out)["counts"]  # readers never look at it
+    assert read_manifest(out).counts  # readers never look at it
     build(out, source, dataclasses.replace(SCENES, neighbour_range_m=40.0))
     assert _listing(tmp_path) == ["cache", "raw"]
 
@@ -244,7 +239,7 @@ def test_old_schema_version_is_refused(tmp_path: Path, source: Path) -> None:
         read_manifest(out)
     rebuilt, calls = build(out, source)  # prepare rebuilds it: the fingerprint differs
     assert not rebuilt.skipped and calls == 1
-    assert read_manifest(out)["schema_version"] == SCHEMA_VERSION
+    assert read_manifest(out).schema_version == SCHEMA_VERSION
 
 
 def test_refuses_to_replace_a_folder_that_is_not_a_cache(tmp_path: Path, source: Path) -> None:
@@ -268,8 +263,8 @@ def test_prepare_from_config_reads_ngsim_raw_text(tmp_path: Path) -> None:
     raw = write_ngsim_raw(rec, tmp_path / "road.txt")
     config = Config(data=DataConfig(source="ngsim", raw=str(raw), cache=str(tmp_path / "c")))
     result = prepare_from_config(config, progress=False)
-    assert not result.skipped and result.manifest["source"]["kind"] == "ngsim"
-    assert result.manifest["sources"][0]["sha256"] == hashlib.sha256(raw.read_bytes()).hexdigest()
+    assert not result.skipped and result.manifest.source["kind"] == "ngsim"
+    assert result.manifest.sources[0]["sha256"] == hashlib.sha256(raw.read_bytes()).hexdigest()
     direct = build_scenes(rec, SCENES, LANES)
     for code, split in enumerate(SPLITS):
         want = direct.vehicle_id[direct.ego_row[direct.split == code]]
@@ -292,7 +287,7 @@ def test_a_recording_is_released_before_the_next_is_read(tmp_path: Path, source:
             gc.collect()
 
     result = prepare(reader, tmp_path / "c", SCENES, LANES, sources=[source], progress=False)
-    assert len(result.manifest["recordings"]) == 3
+    assert len(result.manifest.recordings) == 3
 
 
 def test_a_recording_without_samples_gives_empty_splits(tmp_path: Path) -> None:
@@ -306,7 +301,7 @@ def test_a_recording_without_samples_gives_empty_splits(tmp_path: Path) -> None:
     result = prepare([rec], tmp_path / "c", SCENES, LANES, sources=[], progress=False)
     assert result.counts == {"train": 0, "val": 0, "test": 0}
     assert read_scenes(result.out, "train").num_rows == 0
-    assert result.manifest["summary"]["train"]["vehicles_max"] == 0
+    assert result.manifest.summary["train"]["vehicles_max"] == 0
 
 
 def test_real_ngsim_sample(shared_data: Path, tmp_path: Path) -> None:
@@ -317,8 +312,11 @@ def test_real_ngsim_sample(shared_data: Path, tmp_path: Path) -> None:
     config = Config(data=DataConfig(source="ngsim", raw=str(raw), cache=str(tmp_path / "c")))
     result = prepare_from_config(config, progress=False)
     assert result.counts == {"train": 0, "val": 0, "test": 68}
-    (recording,) = result.manifest["recordings"]
-    assert recording["name"] == "i80-0515" and recording["split_limits"] == {"train": 2, "val": 2}
+    (recording,) = result.manifest.recordings
+    assert recording.name == "i80-0515" and recording.details["split_limits"] == {
+        "train": 2,
+        "val": 2,
+    }
     test = read_scenes(result.out, "test")
     assert test["frame"].to_pylist() == list(range(643, 711))
     assert set(test["ego_id"].to_pylist()) == {3}
@@ -335,12 +333,12 @@ def test_real_ngsim_sample_with_cad_lanes(shared_data: Path, tmp_path: Path) -> 
         )
     )
     result = prepare_from_config(config, progress=False)
-    names = [s["name"] for s in result.manifest["sources"]]
+    names = [s["name"] for s in result.manifest.sources]
     assert "lanes/centerlines80.txt" in names
     centerlines, _ = read_lanes(result.out, 1)
     test = read_scenes(result.out, "test")
-    tracks = read_tracks(result.out)
-    x0, y0 = result.manifest["recordings"][0]["origin"]  # tracks are stored relative to it
+    tracks = read_cache_tracks(result.out)
+    x0, y0 = result.manifest.recordings[0].origin  # tracks are stored relative to it
     at = {
         f: (x + x0, y + y0)
         for f, x, y in zip(*(tracks[c].to_pylist() for c in ("frame", "x", "y")), strict=True)
@@ -390,5 +388,5 @@ def test_a_cache_inside_its_raw_folder_is_not_its_own_input(tmp_path: Path, sour
     for _ in range(2):
         result = prepare(loader, out, SCENES, LANES, sources=[source.parent], progress=False)
     assert result.skipped and len(calls) == 1
-    names = [s["name"] for s in read_manifest(out)["sources"]]
+    names = [s["name"] for s in read_manifest(out).sources]
     assert names == ["raw/tracks.txt"]

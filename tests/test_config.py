@@ -148,7 +148,9 @@ def test_bad_include_is_a_clear_error(tmp_path: Path, text: str, match: str) -> 
 
 def test_the_old_model_most_probable_is_read_as_evaluation_most_probable() -> None:
     with pytest.warns(DeprecationWarning, match="model.most_probable is now evaluation"):
-        config = from_dict({"data": {"source": "sumo"}, "model": {"most_probable": "mean"}}, "old.toml")
+        config = from_dict(
+            {"data": {"source": "sumo"}, "model": {"most_probable": "mean"}}, "old.toml"
+        )
     assert config.evaluation.most_probable == "mean"
     assert "most_probable" not in to_dict(config)["model"]
     with pytest.raises(ConfigError, match="both set"):

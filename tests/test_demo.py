@@ -13,7 +13,7 @@ import pytest
 
 import sammp_ext.demo as demo_module
 from sammp_ext.demo import busiest_scene, demo_config, run_demo
-from sammp_ext.track import TRACK_SCHEMA
+from sammp_ext.track import TRAJECTORY_SCHEMA
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -47,7 +47,7 @@ def test_demo_writes_and_names_every_output(tiny_demo: tuple[Path, str]) -> None
     assert set(scores["rows"]) == {"base", "lane", "cv"}
     assert "cv" in report and "MNLL" in report
     tracks = pq.read_table(out / "trajectories.parquet")
-    assert tracks.schema.equals(TRACK_SCHEMA) and tracks.num_rows > 0
+    assert tracks.schema.equals(TRAJECTORY_SCHEMA) and tracks.num_rows > 0
     # Each tracked agent's trajectory probabilities sum to 1 at step 0.
     first = tracks.filter(pc.equal(tracks["step"], 0))
     keys = np.stack([first["scene_id"].to_numpy(), first["agent"].to_numpy()], axis=1)

@@ -20,7 +20,7 @@ from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import DataError
 from sammp_ext.inference.forecaster import Forecaster, predict_file, write_forecast
 from sammp_ext.models import build_model
-from sammp_ext.track import TRACK_SCHEMA, track_batch
+from sammp_ext.track import TRAJECTORY_SCHEMA, track_batch
 from tests.small_run import recording, small_run
 from tests.synthetic_tracks import straight_centerlines
 
@@ -159,7 +159,7 @@ def test_forecast_file_rows(forecaster: Forecaster, run: tuple[Path, Path], tmp_
     t0 = int(np.median(table["frame"].to_numpy()))
     out = predict_file(run[0], csv, tmp_path / "out" / "forecast.parquet", t0=t0)
     rows = pq.read_table(out)
-    assert rows.schema.equals(TRACK_SCHEMA)
+    assert rows.schema.equals(TRAJECTORY_SCHEMA)
     forecast = forecaster.predict(csv, t0=t0)
     traj = forecast.trajectories
     steps = traj.positions.shape[1]

@@ -13,7 +13,7 @@ from source_tables import assert_same_table
 
 from sammp_ext.data.schema import TRACKS_SCHEMA
 from sammp_ext.data.sources import read_source
-from sammp_ext.data.sources.tracks import read_tracks
+from sammp_ext.data.sources.tracks import read_tracks_file
 from sammp_ext.errors import DataError
 
 FT = 0.3048
@@ -22,7 +22,7 @@ FT = 0.3048
 def test_minimal_csv(tmp_path: Path) -> None:
     path = tmp_path / "run7.csv"
     path.write_text("frame,vehicle_id,x,y\n3,2,1.5,10\n1,2,1.0,8\n2,2,1.25,9\n1,1,-4,0\n")
-    (rec,) = read_tracks(path, hz=25.0)
+    (rec,) = read_tracks_file(path, hz=25.0)
     t = rec.tracks
     assert rec.name == "run7" and rec.hz == 25.0 and rec.sources == (path,)
     assert t.schema.equals(TRACKS_SCHEMA)
@@ -61,8 +61,8 @@ def test_parquet_reads_like_csv(tmp_path: Path) -> None:
     csv_path.write_text("frame,vehicle_id,x,y,lane_id\n1,1,0.5,1,1\n2,1,0.75,2,\n1,3,4,4,2\n")
     table = pcsv.read_csv(csv_path)
     pq.write_table(table, tmp_path / "t.parquet")
-    (from_csv,) = read_tracks(csv_path)
-    (from_parquet,) = read_tracks(tmp_path / "t.parquet")
+    (from_csv,) = read_tracks_file(csv_path)
+    (from_parquet,) = read_tracks_file(tmp_path / "t.parquet")
     assert_same_table(from_csv.tracks, from_parquet.tracks)
 
 
@@ -77,7 +77,7 @@ def test_parquet_with_integer_and_string_types(tmp_path: Path) -> None:
         }
     )
     pq.write_table(table, tmp_path / "u.parquet")
-    (rec,) = read_tracks(tmp_path / "u.parquet", hz=5.0)
+    (rec,) = read_tracks_file(tmp_path / "u.parquet", hz=5.0)
     assert rec.name == "run"
     assert rec.tracks["t"].to_pylist() == [0.2, 0.4]
 
@@ -86,6 +86,6 @@ def test_bad_options(tmp_path: Path) -> None:
     path = tmp_path / "t.csv"
     path.write_text("frame,vehicle_id,x,y\n1,1,0,0\n")
     with pytest.raises(DataError, match=r"units 'yd'"):
-        read_tracks(path, units="yd")
+        read_tracks_file(path, units="yd")
     with pytest.raises(DataError, match=r"hz 0"):
-        read_tracks(path, hz=0)
+        read_tracks_file(path, hz=0)

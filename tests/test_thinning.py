@@ -10,7 +10,7 @@ import pytest
 from synthetic_tracks import driving
 
 from sammp_ext.config import LanesConfig, ScenesConfig
-from sammp_ext.data.cache import read_tracks
+from sammp_ext.data.cache import read_cache_tracks
 from sammp_ext.data.prepare import prepare
 from sammp_ext.data.thinning import thin_recording, thinned_rows
 from sammp_ext.errors import ConfigError
@@ -37,7 +37,7 @@ def test_prepare_thins_as_stats_does(tmp_path: Path) -> None:
     rec = driving(vehicles=40)
     scenes = ScenesConfig(keep_one_in=5, sample_stride=10)
     prepare([rec], tmp_path / "cache", scenes, LanesConfig(), sources=[], progress=False)
-    cached = np.unique(read_tracks(tmp_path / "cache")["vehicle_id"].to_numpy())
+    cached = np.unique(read_cache_tracks(tmp_path / "cache")["vehicle_id"].to_numpy())
     mask = thinned_rows(rec.tracks["vehicle_id"].to_numpy(), 5, 0, rec.name)
     assert mask is not None
     assert np.array_equal(cached, np.unique(rec.tracks["vehicle_id"].to_numpy()[mask]))

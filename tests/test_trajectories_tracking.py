@@ -11,9 +11,8 @@ from sammp_ext.trajectories import (
     interpolate,
     track_modes,
     track_modes_batch,
-    w2_squared,
 )
-from sammp_ext.trajectories.gaussians import packed2
+from sammp_ext.trajectories.gaussians import packed2, w2_squared
 from sammp_ext.trajectories.synthetic import synthetic_set
 
 STEP = 5.0  # metres per step along y (25 m/s at 5 Hz)

@@ -8,7 +8,7 @@ import torch
 
 from sammp_ext.data.batch import SceneBatch
 from sammp_ext.metrics.trajectory_set import TrajectorySetAccumulator, trajectory_set_errors
-from sammp_ext.track import TRACK_SCHEMA, track_batch, tracked_rows
+from sammp_ext.track import TRAJECTORY_SCHEMA, track_batch, tracked_rows
 
 
 def _case() -> dict[str, np.ndarray]:
@@ -90,7 +90,7 @@ def test_tracked_rows_of_a_constant_velocity_batch() -> None:
     mixture[..., 5] = torch.tensor([1.0 - 1e-6, 1e-6])
     mixture[..., 1, 0] += 50.0  # the second component far to the side
     table = tracked_rows(track_batch(mixture, agent_mask), batch, rate_hz=5.0)
-    assert table.schema == TRACK_SCHEMA
+    assert table.schema == TRAJECTORY_SCHEMA
     rows = table.to_pylist()
     assert {r["vehicle_id"] for r in rows} == {11, 12}
     top = [r for r in rows if r["vehicle_id"] == 11 and r["trajectory"] == 0]

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from sammp_ext.config import LanesConfig, ScenesConfig, dumps, load_config
-from sammp_ext.data.cache import read_manifest
+from sammp_ext.data.manifest import read_manifest
 from sammp_ext.data.prepare import prepare
-from sammp_ext.data.sources.tracks import read_tracks
+from sammp_ext.data.sources.tracks import read_tracks_file
 from sammp_ext.errors import CacheError, ConfigError, DataError, SammpError
 from sammp_ext.evaluation import evaluate
 from tests.synthetic_tracks import driving
@@ -69,14 +69,14 @@ def test_a_manifest_missing_a_key_is_a_cache_error(cache: Path, tmp_path: Path) 
 
 def test_a_folder_where_a_file_is_expected(tmp_path: Path) -> None:
     with pytest.raises(DataError, match=rf"{tmp_path}: is a folder; expected one file"):
-        read_tracks(tmp_path, hz=10.0)
+        read_tracks_file(tmp_path, hz=10.0)
 
 
 def test_negative_vehicle_ids_are_refused_with_the_row(tmp_path: Path) -> None:
     path = tmp_path / "t.csv"
     path.write_text("frame,vehicle_id,x,y\n1,3,0,0\n1,-2,0,5\n")
     with pytest.raises(DataError, match=r"t.csv: row 2: column 'vehicle_id' is -2, expected"):
-        read_tracks(path, hz=10.0)
+        read_tracks_file(path, hz=10.0)
 
 
 def test_a_run_name_cannot_leave_train_out() -> None:

@@ -117,7 +117,7 @@ def write_scene_sums(sums: dict[str, dict[str, np.ndarray]], run_dir: Path) -> P
     """``sums[group][quantity]`` (each ``(S, H)``) as ``scenes.npz``, keys ``GROUP/QUANTITY``."""
     buffer = io.BytesIO()
     flat = {f"{g}/{q}": np.asarray(a) for g, row in sums.items() for q, a in row.items()}
-    np.savez(buffer, allow_pickle=False, **flat)  # type: ignore[arg-type]
+    np.savez(buffer, allow_pickle=False, **flat)
     path = run_dir / SCENES_FILE
     atomic_write_bytes(path, buffer.getvalue())
     return path

@@ -11,7 +11,7 @@ import io
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -161,7 +161,7 @@ def compare(
 
     def values(variant: str, i: int) -> np.ndarray:
         v = np.array([r.metrics[GROUP][indicator][i] for r in records if r.variant == variant])
-        return v[np.isfinite(v)]
+        return cast(np.ndarray, v[np.isfinite(v)])
 
     def per_seed(sums: SceneSums, variant: str, quantity: str) -> list[np.ndarray] | None:
         """The variant's per-scene sums ``(S, H)``, one per seed; None without them."""

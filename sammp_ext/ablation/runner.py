@@ -30,7 +30,7 @@ from sammp_ext.ablation.record import (
 from sammp_ext.ablation.report import csv_text, horizons_of, summary_table, write_reports
 from sammp_ext.ablation.spec import Ablation, EvaluateOptions
 from sammp_ext.config import Config, to_dict
-from sammp_ext.data.cache import read_manifest
+from sammp_ext.data.manifest import read_manifest
 from sammp_ext.errors import CacheError, ConfigError, SammpError
 from sammp_ext.evaluation import evaluate
 from sammp_ext.io import atomic_write_text

@@ -16,13 +16,10 @@ never leaves a partial cache behind and keeps the previous one until the last mo
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
-import json
 import os
 import secrets
 import shutil
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -31,12 +28,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from lanes import Centerline
+from sammp_ext.data.manifest import MANIFEST, Manifest, read_manifest, rebuild_hint, write_manifest
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, neighbour_ids
 from sammp_ext.data.schema import Recording
 from sammp_ext.errors import CacheError
 
-SCHEMA_VERSION = 1
-MANIFEST = "manifest.json"
 TRACKS_FILE = "tracks.parquet"
 LANES_FILE = "lanes.parquet"
 SCENES_FILE = "scenes.parquet"
@@ -67,7 +63,7 @@ _SCENES_OPTIONS: dict[str, Any] = {
 }
 _BUILDING = ".building-"
 
-TRACKS_SCHEMA = pa.schema(
+CACHE_TRACKS_SCHEMA = pa.schema(
     [
         pa.field("recording", pa.int32(), nullable=False),
         pa.field("vehicle_id", pa.int64(), nullable=False),
@@ -99,90 +95,29 @@ SCENES_SCHEMA = pa.schema(
 )
 
 
-def _rebuild_hint(cache_dir: Path) -> str:
-    """How to replace a cache this version cannot read."""
-    return (
-        f"rebuild it with `sammp-ext prepare ... --out {cache_dir} --force`, "
-        "or delete the folder and run `sammp-ext prepare` again"
-    )
-
-
-def read_manifest(cache_dir: str | Path) -> dict[str, Any]:
-    """The manifest of a complete cache of this schema version, else a CacheError."""
-    cache_dir = Path(cache_dir)
-    path = cache_dir / MANIFEST
-    if not path.is_file():
-        raise CacheError(
-            f"{cache_dir}: no scene cache here (no {MANIFEST}); build one with "
-            f"`sammp-ext prepare --source ... --raw ... --out {cache_dir}`"
-        )
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise CacheError(
-            f"{path}: unreadable manifest ({exc}); {_rebuild_hint(cache_dir)}"
-        ) from exc
-    version = manifest.get("schema_version") if isinstance(manifest, dict) else None
-    if version != SCHEMA_VERSION:
-        raise CacheError(
-            f"{cache_dir}: cache schema version {version!r}, but this sammp-ext reads version "
-            f"{SCHEMA_VERSION}; {_rebuild_hint(cache_dir)}"
-        )
-    _check_manifest(manifest, path, cache_dir)
-    return manifest
-
-
-_MANIFEST_KEYS = {
-    "fingerprint": str, "protocol": dict, "sources": list, "recordings": list, "counts": dict,
-}  # fmt: skip
-
-
-def _check_manifest(manifest: dict[str, Any], path: Path, cache_dir: Path) -> None:
-    """The keys readers rely on, with their types; the protocol's keys known to this
-    version (``ScenesConfig``, ``LanesConfig``)."""
-    from sammp_ext.config import LanesConfig, ScenesConfig
-
-    def fail(what: str) -> CacheError:
-        return CacheError(f"{path}: {what}; {_rebuild_hint(cache_dir)}")
-
-    for key, kind in _MANIFEST_KEYS.items():
-        if not isinstance(manifest.get(key), kind):
-            raise fail(f"key {key!r} missing or not a {kind.__name__}")
-    for section, cls in (("scenes", ScenesConfig), ("lanes", LanesConfig)):
-        values = manifest["protocol"].get(section)
-        if not isinstance(values, dict):
-            raise fail(f"key 'protocol.{section}' missing or not a dict")
-        unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise fail(f"protocol.{section} has key {unknown[0]!r}, unknown to this version")
-    for i, recording in enumerate(manifest["recordings"]):
-        if not isinstance(recording, dict) or not {"name", "step"} <= set(recording):
-            raise fail(f"recordings[{i}]: expected a dict with 'name' and 'step'")
-
-
 def _read(path: Path, schema: pa.Schema, cache_dir: Path) -> pa.Table:
     if not path.is_file():
-        raise CacheError(f"{path}: missing from the cache; {_rebuild_hint(cache_dir)}")
+        raise CacheError(f"{path}: missing from the cache; {rebuild_hint(cache_dir)}")
     try:
         table = pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
         raise CacheError(
-            f"{path}: unreadable parquet file ({exc}); {_rebuild_hint(cache_dir)}"
+            f"{path}: unreadable parquet file ({exc}); {rebuild_hint(cache_dir)}"
         ) from exc
     if not table.schema.equals(schema):
         got = ", ".join(f"{f.name}: {f.type}" for f in table.schema)
         expected = ", ".join(f"{f.name}: {f.type}" for f in schema)
         raise CacheError(
             f"{path}: columns ({got}) differ from those expected ({expected}); "
-            f"{_rebuild_hint(cache_dir)}"
+            f"{rebuild_hint(cache_dir)}"
         )
     return table
 
 
-def read_tracks(cache_dir: str | Path) -> pa.Table:
-    """All tracks (``TRACKS_SCHEMA``), sorted by (recording, vehicle_id, frame)."""
+def read_cache_tracks(cache_dir: str | Path) -> pa.Table:
+    """All tracks (``CACHE_TRACKS_SCHEMA``), sorted by (recording, vehicle_id, frame)."""
     cache_dir = Path(cache_dir)
-    return _read(cache_dir / TRACKS_FILE, TRACKS_SCHEMA, cache_dir)
+    return _read(cache_dir / TRACKS_FILE, CACHE_TRACKS_SCHEMA, cache_dir)
 
 
 def read_scenes(cache_dir: str | Path, split: str) -> pa.Table:
@@ -255,7 +190,9 @@ class CacheBuild:
             self.out.parent / f".{self.out.name}{_BUILDING}{os.getpid()}-{secrets.token_hex(4)}"
         )
         self.tmp.mkdir()
-        self._tracks = pq.ParquetWriter(self.tmp / TRACKS_FILE, TRACKS_SCHEMA, **_TRACKS_OPTIONS)
+        self._tracks = pq.ParquetWriter(
+            self.tmp / TRACKS_FILE, CACHE_TRACKS_SCHEMA, **_TRACKS_OPTIONS
+        )
         self._scenes = {}
         for split in SPLITS:
             (self.tmp / split).mkdir()
@@ -300,7 +237,7 @@ class CacheBuild:
                     pa.array(local[:, 1].astype(np.float32)),
                     pa.array(scenes.lane.astype(np.int32)),
                 ],
-                schema=TRACKS_SCHEMA,
+                schema=CACHE_TRACKS_SCHEMA,
             )
         )
         self._lanes.extend(_lane_rows(index, recording))
@@ -329,7 +266,7 @@ class CacheBuild:
         for writer in (self._tracks, *self._scenes.values()):
             writer.close()
 
-    def commit(self, manifest: Mapping[str, Any]) -> dict[str, Any]:
+    def commit(self, manifest: Manifest) -> Manifest:
         """Finish the files, write the manifest last (with ``files``: each data file's size
         and sha256), rename the folder over ``out``; return the manifest written."""
         self._close_writers()
@@ -338,8 +275,8 @@ class CacheBuild:
             self.tmp / LANES_FILE,
             compression="zstd",
         )
-        manifest = {**manifest, "files": describe_files(self.tmp)}
-        (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        manifest = manifest.with_files(describe_files(self.tmp))
+        write_manifest(manifest, self.tmp)
         _replace_dir(self.tmp, self.out)
         return manifest
 
@@ -366,7 +303,7 @@ def describe_files(cache_dir: Path) -> dict[str, dict[str, Any]]:
 
 
 def verify_files(
-    cache_dir: str | Path, *, checksums: bool = False, manifest: Mapping[str, Any] | None = None
+    cache_dir: str | Path, *, checksums: bool = False, manifest: Manifest | None = None
 ) -> None:
     """``CacheError`` naming the first data file of the cache that is missing, of another
     size than its manifest records, or (with ``checksums``) of another content. Sizes are a
@@ -375,23 +312,23 @@ def verify_files(
     cache_dir = Path(cache_dir)
     if manifest is None:
         manifest = read_manifest(cache_dir)
-    files = manifest.get("files")
+    files = manifest.files
     if files is None:  # a cache from before the manifest listed its files
         return
     for name, expected in files.items():
         path = cache_dir / name
         if not path.is_file():
-            raise CacheError(f"{path}: missing from the cache; {_rebuild_hint(cache_dir)}")
+            raise CacheError(f"{path}: missing from the cache; {rebuild_hint(cache_dir)}")
         size = path.stat().st_size
         if size != expected["bytes"]:
             raise CacheError(
                 f"{path}: {size} bytes, the manifest records {expected['bytes']}: the file was "
-                f"changed or truncated; {_rebuild_hint(cache_dir)}"
+                f"changed or truncated; {rebuild_hint(cache_dir)}"
             )
         if checksums and file_digest(path) != expected["sha256"]:
             raise CacheError(
                 f"{path}: its content differs from the manifest's checksum (damaged or "
-                f"edited); {_rebuild_hint(cache_dir)}"
+                f"edited); {rebuild_hint(cache_dir)}"
             )
 
 

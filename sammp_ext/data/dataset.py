@@ -19,15 +19,15 @@ from tqdm import tqdm
 
 from lanes import Centerline
 from lanes.window import LaneWindows
-from sammp_ext.config import LanesConfig, ScenesConfig
+from sammp_ext.config import LanesConfig
 from sammp_ext.data.batch import SceneBatch, lane_window_batch
 from sammp_ext.data.cache import (
+    read_cache_tracks,
     read_lanes,
-    read_manifest,
     read_scenes,
-    read_tracks,
     verify_files,
 )
+from sammp_ext.data.manifest import read_manifest
 from sammp_ext.data.scenes import TrackIndex, csr_expand, window_steps
 from sammp_ext.errors import CacheError
 
@@ -52,13 +52,12 @@ class SceneDataset(Dataset[SceneBatch]):
         self.manifest = read_manifest(self.cache_dir)
         # sizes: a truncated or replaced file fails here, named
         verify_files(self.cache_dir, manifest=self.manifest)
-        protocol = self.manifest["protocol"]
-        self.scenes_config = ScenesConfig(**protocol["scenes"])
-        self.lanes_config = lanes_config or LanesConfig(**protocol["lanes"])
-        recordings = self.manifest["recordings"]
-        self.recording_names = [r["name"] for r in recordings]
+        self.scenes_config = self.manifest.scenes_config
+        self.lanes_config = lanes_config or self.manifest.lanes_config
+        recordings = self.manifest.recordings
+        self.recording_names = [r.name for r in recordings]
 
-        tracks = read_tracks(self.cache_dir)
+        tracks = read_cache_tracks(self.cache_dir)
         rec = tracks["recording"].to_numpy()
         vid = tracks["vehicle_id"].to_numpy()
         frame = tracks["frame"].to_numpy()
@@ -91,10 +90,10 @@ class SceneDataset(Dataset[SceneBatch]):
         self._member_track = self._tracks_of(np.repeat(self.recording, counts), member_vid)
 
         # positions are stored relative to each recording's origin (0 in older caches)
-        self._recording_origin = np.array(
-            [r.get("origin", [0.0, 0.0]) for r in recordings], dtype=np.float64
-        ).reshape(-1, 2)
-        steps = np.array([r["step"] for r in recordings], dtype=np.int64)
+        self._recording_origin = np.array([r.origin for r in recordings], dtype=np.float64).reshape(
+            -1, 2
+        )
+        steps = np.array([r.step for r in recordings], dtype=np.int64)
         self._scene_step = steps[self.recording] if len(steps) else np.zeros(0, np.int64)
         self._window = window_steps(self.scenes_config)
         self._history = self.scenes_config.history

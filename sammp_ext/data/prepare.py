@@ -33,14 +33,13 @@ from sammp_ext.config import (
     ScenesConfig,
     write_config,
 )
-from sammp_ext.data.cache import (
+from sammp_ext.data.cache import CacheBuild, file_digest, remove_stale_builds, verify_files
+from sammp_ext.data.manifest import (
     MANIFEST,
     SCHEMA_VERSION,
-    CacheBuild,
-    file_digest,
+    Manifest,
+    RecordingEntry,
     read_manifest,
-    remove_stale_builds,
-    verify_files,
 )
 from sammp_ext.data.plausibility import DEFAULT_LIMITS, Limits, check_recording
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, build_scenes
@@ -60,13 +59,13 @@ class PrepareResult:
     out: Path
     skipped: bool
     message: str
-    manifest: dict[str, Any]
+    manifest: Manifest
     warnings: tuple[str, ...] = ()  # implausible tracks found (data.plausibility)
 
     @property
     def counts(self) -> dict[str, int]:
         """Scenes per split."""
-        return dict(self.manifest["counts"])
+        return dict(self.manifest.counts)
 
     def summary(self) -> str:
         """A markdown table: scenes, vehicles per scene and lanes per scene, per split."""
@@ -75,7 +74,7 @@ class PrepareResult:
             "|---|---:|---:|---:|---:|---:|",
         ]
         for split in SPLITS:
-            s = self.manifest["summary"][split]
+            s = self.manifest.summary[split]
             lines.append(
                 f"| {split} | {s['scenes']} | {s['vehicles_mean']:.2f} | {s['vehicles_max']} "
                 f"| {s['lanes_mean']:.2f} | {s['lanes_max']} |"
@@ -185,14 +184,14 @@ class _SplitStats:
         }
 
 
-def _up_to_date(out: Path, wanted: str) -> dict[str, Any] | None:
+def _up_to_date(out: Path, wanted: str) -> Manifest | None:
     """The existing manifest when ``out`` holds a complete cache with fingerprint ``wanted``
     whose files are all there with the sizes and checksums its manifest records."""
     if not (out / MANIFEST).is_file():
         return None
     try:
         manifest = read_manifest(out)
-        if manifest.get("fingerprint") != wanted or "files" not in manifest:
+        if manifest.fingerprint != wanted or manifest.files is None:
             return None
         verify_files(out, checksums=True, manifest=manifest)
     except CacheError:
@@ -263,7 +262,7 @@ def _prepare(
         contents = [_recording_digest(r) for r in materialised]
     else:
         contents = []
-    inputs = {
+    inputs: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
         "library_version": sammp_ext.__version__,
         "source_kind": source_kind,
@@ -320,25 +319,23 @@ def _prepare(
             )
             bar.update()
             del recording
-        manifest: dict[str, Any] = {
-            "schema_version": SCHEMA_VERSION,
-            "library": {"name": "sammp-ext", "version": sammp_ext.__version__},
-            "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            "fingerprint": wanted,
-            "units": {"length": "m", "time": "s"},
-            "protocol": {"scenes": inputs["scenes"], "lanes": inputs["lanes"]},
-            "source": {"kind": source_kind, "options": inputs["source_options"]},
-            "sources": described,
-            "recordings": described_recordings,
-            "counts": dict(build.counts),
-            "summary": {split: stats[split].as_dict() for split in SPLITS},
-        }
-        manifest = build.commit(manifest)
-    total = sum(manifest["counts"].values())
+        manifest = build.commit(
+            Manifest(
+                library={"name": "sammp-ext", "version": sammp_ext.__version__},
+                created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+                fingerprint=wanted,
+                protocol={"scenes": inputs["scenes"], "lanes": inputs["lanes"]},
+                source={"kind": source_kind, "options": inputs["source_options"]},
+                sources=described,
+                recordings=tuple(described_recordings),
+                counts=dict(build.counts),
+                summary={split: stats[split].as_dict() for split in SPLITS},
+            )
+        )
+    counts = manifest.counts
     message = (
-        f"{out}: wrote {total} scenes from {len(described_recordings)} recordings "
-        f"(train {manifest['counts']['train']}, val {manifest['counts']['val']}, "
-        f"test {manifest['counts']['test']})"
+        f"{out}: wrote {sum(counts.values())} scenes from {len(described_recordings)} "
+        f"recordings (train {counts['train']}, val {counts['val']}, test {counts['test']})"
     )
     return PrepareResult(out, False, message, manifest, tuple(warnings))
 
@@ -350,7 +347,7 @@ def _add_recording(
     scenes: ScenesConfig,
     lanes: LanesConfig,
     stats: Mapping[str, _SplitStats],
-) -> dict[str, Any]:
+) -> RecordingEntry:
     """Scenes of one recording appended to the cache; its manifest entry."""
     if scenes.keep_one_in < 1:
         raise ConfigError(f"scenes.keep_one_in: expected an integer >= 1, got {scenes.keep_one_in}")
@@ -373,24 +370,27 @@ def _add_recording(
 
 def _describe_recording(
     index: int, recording: Recording, built: RecordingScenes, origin: list[float]
-) -> dict[str, Any]:
+) -> RecordingEntry:
     frames = built.frame
-    return {
-        "index": index,
-        "name": recording.name,
-        "origin": origin,
-        "hz": recording.hz,
-        "step": built.step,
+    details = {
         "rows": len(frames),
         "vehicles": len(np.unique(built.vehicle_id)),
         "max_vehicle_id": int(built.vehicle_id.max()) if len(frames) else 0,
         "frames": [int(frames.min()), int(frames.max())] if len(frames) else [0, 0],
         "split_limits": {"train": built.split_limits[0], "val": built.split_limits[1]},
         "lane_method": built.lane_method,
-        "centerlines": len(recording.centerlines),
         "reference_line": recording.reference_line is not None,
         "sources": [str(p) for p in recording.sources],
     }
+    return RecordingEntry(
+        name=recording.name,
+        step=built.step,
+        index=index,
+        origin=(origin[0], origin[1]),
+        hz=recording.hz,
+        centerlines=len(recording.centerlines),
+        details=details,
+    )
 
 
 def source_options(config: Config) -> dict[str, Any]:

@@ -15,6 +15,7 @@ loop per sample.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import pyarrow as pa
@@ -55,7 +56,7 @@ def window_steps(scenes: ScenesConfig) -> np.ndarray:
 def matlab_round(x: np.ndarray | float) -> np.ndarray:
     """Round half away from zero, as MATLAB's ``round`` (numpy and Python round to even)."""
     x = np.asarray(x, dtype=np.float64)
-    return np.sign(x) * np.floor(np.abs(x) + 0.5)
+    return cast(np.ndarray, np.sign(x) * np.floor(np.abs(x) + 0.5))
 
 
 def split_limits(max_id: int, scenes: ScenesConfig) -> tuple[int, int]:
@@ -90,7 +91,7 @@ def csr_expand(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     ends = np.cumsum(counts)
     shift = np.repeat(np.asarray(starts, dtype=np.int64) - (ends - counts), counts)
-    return np.arange(total, dtype=np.int64) + shift
+    return cast(np.ndarray, np.arange(total, dtype=np.int64) + shift)
 
 
 class TrackIndex:

@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pyarrow as pa
@@ -85,7 +86,7 @@ class Recording:
 
     @property
     def num_rows(self) -> int:
-        return self.tracks.num_rows
+        return cast(int, self.tracks.num_rows)
 
 
 def make_tracks_table(

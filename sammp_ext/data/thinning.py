@@ -9,6 +9,7 @@ and the recording's name only, so it is the same in ``stats`` and ``prepare``.
 from __future__ import annotations
 
 import zlib
+from typing import cast
 
 import numpy as np
 import pyarrow as pa
@@ -30,7 +31,7 @@ def thinned_rows(
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())])
     keep = np.zeros(count, dtype=bool)
     keep[rng.choice(count, max(1, round(count / keep_one_in)), replace=False)] = True
-    return keep[vehicle]
+    return cast(np.ndarray, keep[vehicle])
 
 
 def thin_recording(recording: Recording, keep_one_in: int, seed: int = 0) -> Recording:

@@ -36,7 +36,7 @@ from sammp_ext.errors import DataError
 from sammp_ext.inference.loading import load_model
 from sammp_ext.io import atomic_path
 from sammp_ext.models import SAMMP
-from sammp_ext.track import TRACK_SCHEMA, TrackedBatch, track_batch, tracked_rows
+from sammp_ext.track import TRAJECTORY_SCHEMA, TrackedBatch, track_batch, tracked_rows
 from sammp_ext.trajectories import TrackingParams, Trajectories, TrajectoryBatch
 
 Tracks: TypeAlias = np.ndarray | pa.Table | str | Path
@@ -78,7 +78,7 @@ class Forecast:
         return self.trajectories[self.index_of(vehicle_id)]
 
     def table(self) -> pa.Table:
-        """One row per (vehicle, trajectory, step), ``sammp_ext.track.TRACK_SCHEMA`` (as
+        """One row per (vehicle, trajectory, step), ``sammp_ext.track.TRAJECTORY_SCHEMA`` (as
         ``sammp-ext track`` writes), world frame; ``scene_id`` is ``t0``."""
         v = len(self)
         slots = np.stack([np.zeros(v, dtype=np.int64), np.arange(v)], axis=1)
@@ -446,4 +446,4 @@ def predict_file(
     return write_forecast(forecast, out)
 
 
-__all__ = ["TRACK_SCHEMA", "Forecast", "Forecaster", "predict_file", "write_forecast"]
+__all__ = ["TRAJECTORY_SCHEMA", "Forecast", "Forecaster", "predict_file", "write_forecast"]

@@ -15,6 +15,7 @@ N = 0). Entries where the mask is False may hold anything, NaN included.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import Tensor
@@ -29,14 +30,14 @@ def most_probable_error(
 ) -> Tensor:
     """``(..., T)`` displacement [m] of the most probable trajectory (picked with ``mask``
     as the valid steps, see ``most_probable``) from the true future."""
-    return torch.linalg.vector_norm(fut - most_probable(mixture, rule, mask), dim=-1)
+    return cast(Tensor, torch.linalg.vector_norm(fut - most_probable(mixture, rule, mask), dim=-1))
 
 
 def min_component_error(mixture: Tensor, fut: Tensor) -> Tensor:
     """``(..., T)`` displacement [m] at each step of the component closest to the truth at
     that step (the per-step minimum over components, the paper's "best" forecast)."""
     d = torch.linalg.vector_norm(fut.unsqueeze(-2) - mixture[..., :2], dim=-1)  # (..., T, M)
-    return d.amin(dim=-1)
+    return cast(Tensor, d.amin(dim=-1))
 
 
 def masked_step_sums(values: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:

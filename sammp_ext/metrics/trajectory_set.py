@@ -84,7 +84,9 @@ class TrajectorySetAccumulator:
         self._sums = {g: {name: np.zeros(k) for name in SET_INDICATORS} for g in groups}
         self._counts = {g: np.zeros(k) for g in groups}
 
-    def update(self, errors: dict[str, np.ndarray], fut_mask: np.ndarray, **groups: np.ndarray):
+    def update(
+        self, errors: dict[str, np.ndarray], fut_mask: np.ndarray, **groups: np.ndarray
+    ) -> None:
         """Add agents: ``errors`` from ``trajectory_set_errors``, ``fut_mask`` ``(N, T)``,
         and for each group a ``(N,)`` bool selecting its agents."""
         valid = fut_mask[:, self.steps]

@@ -62,7 +62,10 @@ class MultiHeadSelfAttention(nn.Module):
     def _split(self, y: torch.Tensor, parts: int) -> list[torch.Tensor]:
         """``(..., S, parts * D)`` -> ``parts`` tensors ``(..., heads, S, d_k)``."""
         chunks = y.chunk(parts, dim=-1)  # chunk, not select: one concatenation in backward
-        return [c.unflatten(-1, (self.heads, -1)).transpose(-2, -3) for c in chunks]
+        return [
+            c.unflatten(-1, (self.heads, -1)).transpose(-2, -3)  # type: ignore[no-untyped-call]
+            for c in chunks
+        ]
 
     def _logits(
         self,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -34,4 +36,4 @@ class TrajectoryEncoder(nn.Module):
         windows = torch.cat([padded[k : k + h] for k in range(KERNEL)], dim=-1)  # (H, N, 3C)
         weight = self.conv.weight.permute(0, 2, 1).flatten(1)  # (D, 3C), tap-major like windows
         y = torch.relu(F.linear(windows, weight, self.conv.bias))
-        return self.lstm(y)[-1]
+        return cast(torch.Tensor, self.lstm(y)[-1])

@@ -10,7 +10,7 @@ accumulates ``dW_hh`` of all steps in a single matmul at the end.
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import torch
 import torch.nn.functional as F
@@ -42,7 +42,7 @@ class _Recurrence(torch.autograd.Function):
                 a.copy_(g_in)  # h = 0: no recurrent term
             else:
                 torch.addmm(g_in, hs[t - 1], w_t, out=a)
-            i, f, g, o = a.split(d, dim=1)
+            i, f, g, o = a.split(d, dim=1)  # type: ignore[no-untyped-call]
             a.sigmoid_()
             g.mul_(2.0).sub_(1.0)  # tanh(x) = 2 sigmoid(2x) - 1: the g inputs come doubled
             torch.mul(i, g, out=cells[t])
@@ -69,7 +69,7 @@ class _Recurrence(torch.autograd.Function):
                 dh.copy_(d_hs[t])
             a = acts[t]
             i, f, g, o = a.split(d, dim=1)
-            di, df, dg, do = d_gates[t].split(d, dim=1)
+            di, df, dg, do = d_gates[t].split(d, dim=1)  # type: ignore[no-untyped-call]
             # dL/dc_t = dh o (1 - tanh(c)^2) + dL/dc_{t+1} f_{t+1}
             dho = dh * o
             dc = torch.addcmul(dho, dho, tanh_c[t] * tanh_c[t], value=-1.0)
@@ -131,7 +131,8 @@ class _LSTMWeights(nn.Module):
             return hs
         scale = self.gate_scale
         gx = F.linear(x, self.weight_ih * scale[:, None], self.bias * scale)
-        return _Recurrence.apply(gx, self.weight_hh * scale[:, None], steps)
+        hs = _Recurrence.apply(gx, self.weight_hh * scale[:, None], steps)  # type: ignore[no-untyped-call]
+        return cast(torch.Tensor, hs)
 
 
 class LSTM(_LSTMWeights):

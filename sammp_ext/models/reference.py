@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -78,7 +79,7 @@ class ReferenceAttention(nn.Module):
             weights = torch.softmax(logits, dim=-1).nan_to_num(0.0)  # no key: attend to none
             outputs.append(weights @ v[..., cols])
         y = x + self.out(torch.cat(outputs, dim=-1))
-        return self.norm(y) if self.norm is not None else y
+        return cast(torch.Tensor, self.norm(y) if self.norm is not None else y)
 
 
 class ReferenceSAMMP(nn.Module):

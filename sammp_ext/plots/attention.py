@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -51,7 +51,7 @@ class AttentionMaps:
         real ones of batch scene ``index``)."""
         w = self.weights[index][:, scene.slots]
         lanes = self.n_vehicles + np.arange(len(scene.lanes))  # real lanes come first
-        return w[..., np.concatenate([scene.slots, lanes])]
+        return cast(np.ndarray, w[..., np.concatenate([scene.slots, lanes])])
 
 
 def first_layer_attention(model: nn.Module, batch: SceneBatch) -> AttentionMaps:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -54,7 +55,7 @@ def density_grid(
             for k in range(0, len(points), chunk)
         ]
     )
-    return np.exp(out).reshape(gx.shape)
+    return cast(np.ndarray, np.exp(out).reshape(gx.shape))
 
 
 def _reach(mixture: np.ndarray, min_weight: float) -> np.ndarray:

@@ -9,6 +9,7 @@ positions as lines.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -95,7 +96,7 @@ class Scene:
     def current(self) -> np.ndarray:
         """(V, 2) each vehicle's last known position."""
         last = _last_valid(self.hist_mask)
-        return self.hist[np.arange(len(self)), np.maximum(last, 0)]
+        return cast(np.ndarray, self.hist[np.arange(len(self)), np.maximum(last, 0)])
 
     @property
     def heading(self) -> np.ndarray:
@@ -116,7 +117,7 @@ class Scene:
         if not len(self.lanes):
             return np.zeros((0, 2))
         last = _last_valid(self.lane_mask)
-        return self.lanes[np.arange(len(self.lanes)), np.maximum(last, 0)]
+        return cast(np.ndarray, self.lanes[np.arange(len(self.lanes)), np.maximum(last, 0)])
 
     def bounds(
         self,

@@ -8,6 +8,8 @@ video tracker's boxes; ``correlation_s = 0`` gives white noise. Deterministic fo
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from scipy.signal import lfilter
 
@@ -46,4 +48,4 @@ def position_noise(
     prev = starts[seg] - 1
     has_prev = prev >= 0
     carry[has_prev] = run[prev[has_prev]] * (rho ** (k[has_prev] + 1))[:, None]
-    return std * (run - carry)
+    return cast(np.ndarray, std * (run - carry))

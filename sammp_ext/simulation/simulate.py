@@ -15,7 +15,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
@@ -83,7 +83,7 @@ def simulation_is_current(config: SimulationConfig, out: Path) -> bool:
 
 def _as_dict(config: SimulationConfig) -> dict[str, Any]:
     """The config as JSON stores it (tuples as lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(config)))
+    return cast(dict[str, Any], json.loads(json.dumps(dataclasses.asdict(config))))
 
 
 def is_set(config: SimulationConfig) -> bool:

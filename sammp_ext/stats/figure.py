@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -26,10 +26,10 @@ def _bins(name: str, samples: Sequence[np.ndarray]) -> list[float]:
         return [0.0, 1.0]
     lo, hi = np.percentile(np.concatenate(present), [0.5, 99.5])
     if name == "vehicles_per_scene":
-        return np.arange(np.floor(lo) - 0.5, np.ceil(hi) + 1.5).tolist()
+        return cast(list[float], np.arange(np.floor(lo) - 0.5, np.ceil(hi) + 1.5).tolist())
     if hi <= lo:
         lo, hi = lo - 0.5, hi + 0.5
-    return np.linspace(lo, hi, 61).tolist()
+    return cast(list[float], np.linspace(lo, hi, 61).tolist())
 
 
 def plot_stats(

@@ -104,13 +104,14 @@ def _read_raw(path: Path, config: Config) -> list[Recording]:
 
 def read_cache_recordings(cache_dir: str | Path) -> list[Recording]:
     """Every recording of a scene cache, rebuilt from its tracks, manifest and lanes."""
-    from sammp_ext.data.cache import read_lanes, read_manifest, read_tracks
+    from sammp_ext.data.cache import read_cache_tracks, read_lanes
+    from sammp_ext.data.manifest import read_manifest
 
     cache_dir = Path(cache_dir)
     try:
         manifest = read_manifest(cache_dir)
-        described = manifest["recordings"]
-        tracks = read_tracks(cache_dir)
+        described = manifest.recordings
+        tracks = read_cache_tracks(cache_dir)
         centerlines, reference = read_lanes(cache_dir, len(described))
     except (CacheError, KeyError, OSError, pa.ArrowException) as error:
         raise DataError(f"{cache_dir}: unreadable scene cache ({error})") from None
@@ -121,15 +122,15 @@ def read_cache_recordings(cache_dir: str | Path) -> list[Recording]:
         a, b = int(bounds[k]), int(bounds[k + 1])
         part = tracks.slice(a, b - a)
         n = b - a
-        hz = float(info["hz"])
-        x0, y0 = info.get("origin", [0.0, 0.0])  # positions are stored relative to it
+        hz = info.hz
+        x0, y0 = info.origin  # positions are stored relative to it
         frame = np.asarray(part["frame"].to_numpy(), dtype=np.int64)
         lane = part["lane"].combine_chunks()
-        if info.get("lane_method") == "bands":
+        if info.details.get("lane_method") == "bands":
             lane = pa.nulls(n, pa.int32())
         table = pa.Table.from_arrays(
             [
-                pa.repeat(pa.scalar(str(info["name"]), pa.string()), n),
+                pa.repeat(pa.scalar(info.name, pa.string()), n),
                 part["vehicle_id"].combine_chunks(),
                 pa.array(frame),
                 pa.array(frame / hz),
@@ -144,7 +145,7 @@ def read_cache_recordings(cache_dir: str | Path) -> list[Recording]:
         )
         recordings.append(
             Recording(
-                str(info["name"]),
+                info.name,
                 hz,
                 table,
                 centerlines=centerlines[k],

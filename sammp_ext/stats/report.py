@@ -14,7 +14,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -85,13 +85,16 @@ def summary(stats: TrafficStats) -> dict[str, Any]:
             "p50": p50,
             "p90": p90,
         }
-    return _plain(
-        {
-            "name": stats.name,
-            "distributions": distributions,
-            "scalars": dict(stats.scalars),
-            "params": stats.params,
-        }
+    return cast(
+        dict[str, Any],
+        _plain(
+            {
+                "name": stats.name,
+                "distributions": distributions,
+                "scalars": dict(stats.scalars),
+                "params": stats.params,
+            }
+        ),
     )
 
 

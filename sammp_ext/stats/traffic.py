@@ -87,7 +87,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow.compute as pc
@@ -320,7 +320,7 @@ def band_origin_of(lat: np.ndarray, width: float, origin: float | str = "min") -
     angle = (2.0 * np.pi / width) * lat
     centre = width / (2.0 * np.pi) * float(np.arctan2(np.sin(angle).sum(), np.cos(angle).sum()))
     border = centre - width / 2.0
-    return border + np.floor((low - border) / width) * width
+    return cast(float, border + np.floor((low - border) / width) * width)
 
 
 def _lanes(

@@ -13,7 +13,10 @@ from collections.abc import Iterator
 
 import numpy as np
 import torch
-from torch.utils.data import Sampler
+from torch.utils.data import DataLoader, Sampler
+
+from sammp_ext.data.batch import SceneBatch, collate_scenes
+from sammp_ext.data.dataset import SceneDataset
 
 
 def derive_seed(*parts: int) -> int:
@@ -91,3 +94,24 @@ class ValBatches(Sampler[list[int]]):
     def __iter__(self) -> Iterator[list[int]]:
         for i in range(0, len(self.indices), self.local_batch):
             yield list(self.indices[i : i + self.local_batch])
+
+
+def scene_loader(
+    dataset: SceneDataset,
+    batches: Sampler[list[int]],
+    *,
+    num_workers: int,
+    device: torch.device,
+    seed: int = 0,
+) -> DataLoader[SceneBatch]:
+    """The DataLoader of training and validation: whole batches from ``batches`` gathered by
+    the dataset at once, pinned for a GPU. Its own generator (seeded with ``seed``) seeds the
+    workers, so the global RNG is never drawn from and a resumed run matches."""
+    return DataLoader(
+        dataset,
+        batch_sampler=batches,
+        collate_fn=collate_scenes,
+        num_workers=num_workers,
+        pin_memory=device.type == "cuda",
+        generator=torch.Generator().manual_seed(seed),
+    )

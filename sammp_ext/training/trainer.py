@@ -24,12 +24,11 @@ from typing import Any
 import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from sammp_ext.agreement import check_lanes, check_protocol, check_same_data, data_identity
 from sammp_ext.config import Config, write_config
-from sammp_ext.data.batch import SceneBatch, collate_scenes
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import ConfigError, DataError, SammpError
 from sammp_ext.inference.checkpoint import (
@@ -50,7 +49,7 @@ from sammp_ext.training.distributed import DistContext, distributed
 from sammp_ext.training.objective import batch_nll, to_device
 from sammp_ext.training.resume import check_init, check_resumable
 from sammp_ext.training.rng import capture_rng, restore_rng, seed_all
-from sammp_ext.training.sampler import TrainBatches, derive_seed, global_batch_count
+from sammp_ext.training.sampler import TrainBatches, derive_seed, global_batch_count, scene_loader
 from sammp_ext.training.schedule import learning_rate
 from sammp_ext.training.validation import validation_mnll
 
@@ -330,7 +329,7 @@ class _Run:
         # DDP averages gradients over ranks: scaling by W makes that the union batch's mean.
         scale = (ctx.world_size / totals[1].clamp_min(1.0)).to(nll.dtype)
         self.optimizer.zero_grad(set_to_none=True)
-        (nll * scale).backward()
+        (nll * scale).backward()  # type: ignore[no-untyped-call]
         max_norm = tc.grad_clip if tc.grad_clip > 0 else math.inf
         norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), max_norm)
         nll_sum, n_valid, n_agents, grad_norm = torch.cat([totals, norm.double()[None]]).tolist()
@@ -366,16 +365,12 @@ class _Run:
             start=self.batch_in_epoch,
             limit=tc.max_batches_per_epoch,
         )
-        loader = DataLoader(
+        loader = scene_loader(
             train_set,
-            batch_sampler=sampler,
-            collate_fn=collate_scenes,
+            sampler,
             num_workers=tc.num_workers,
-            pin_memory=ctx.device.type == "cuda",
-            # The loader's own generator keeps worker seeding off the global RNG.
-            generator=torch.Generator().manual_seed(
-                derive_seed(tc.seed, _SEED_LOADER, self.epoch, self.batch_in_epoch)
-            ),
+            device=ctx.device,
+            seed=derive_seed(tc.seed, _SEED_LOADER, self.epoch, self.batch_in_epoch),
         )
         bar = tqdm(
             total=sampler.total,

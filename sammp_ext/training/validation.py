@@ -5,15 +5,13 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from sammp_ext.config import Config
-from sammp_ext.data.batch import collate_scenes
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.training.distributed import DistContext
 from sammp_ext.training.objective import batch_nll, to_device
-from sammp_ext.training.sampler import ValBatches
+from sammp_ext.training.sampler import ValBatches, scene_loader
 
 
 @torch.no_grad()
@@ -35,14 +33,7 @@ def validation_mnll(
         world_size=ctx.world_size,
         limit=tc.max_val_batches,
     )
-    loader = DataLoader(
-        dataset,
-        batch_sampler=sampler,
-        collate_fn=collate_scenes,
-        num_workers=tc.num_workers,
-        pin_memory=ctx.device.type == "cuda",
-        generator=torch.Generator(),  # keeps the global RNG untouched (resumed runs match)
-    )
+    loader = scene_loader(dataset, sampler, num_workers=tc.num_workers, device=ctx.device)
     was_training = model.training
     model.eval()
     totals = torch.zeros(2, dtype=torch.float64, device=ctx.device)

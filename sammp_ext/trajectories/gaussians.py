@@ -8,26 +8,31 @@ or ``scipy.linalg.sqrtm`` is needed anywhere.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from numba import njit
 
 
 def det2(s: np.ndarray) -> np.ndarray:
     """Determinant of ``(..., 3)`` symmetric 2x2 matrices -> ``(...)``."""
-    return s[..., 0] * s[..., 2] - s[..., 1] * s[..., 1]
+    return cast(np.ndarray, s[..., 0] * s[..., 2] - s[..., 1] * s[..., 1])
 
 
 def inv2(s: np.ndarray) -> np.ndarray:
     """Inverse of ``(..., 3)`` symmetric 2x2 matrices -> ``(..., 3)``."""
     d = det2(s)[..., None]
-    return np.stack([s[..., 2], -s[..., 1], s[..., 0]], axis=-1) / d
+    return cast(np.ndarray, np.stack([s[..., 2], -s[..., 1], s[..., 0]], axis=-1) / d)
 
 
 def sqrtm2(s: np.ndarray) -> np.ndarray:
     """Principal square root of ``(..., 3)`` symmetric positive semi-definite 2x2 matrices."""
     root_det = np.sqrt(np.maximum(det2(s), 0.0))
     t = np.sqrt(np.maximum(s[..., 0] + s[..., 2] + 2.0 * root_det, 1e-300))[..., None]
-    return np.stack([s[..., 0] + root_det, s[..., 1], s[..., 2] + root_det], axis=-1) / t
+    return cast(
+        np.ndarray,
+        np.stack([s[..., 0] + root_det, s[..., 1], s[..., 2] + root_det], axis=-1) / t,
+    )
 
 
 def full2(s: np.ndarray) -> np.ndarray:
@@ -52,7 +57,8 @@ def _w2(
     root = np.sqrt(max((a0 * c0 - b0 * b0) * (a1 * c1 - b1 * b1), 0.0))
     cross = np.sqrt(max(tr_prod + 2.0 * root, 0.0))
     dx, dy = m0x - m1x, m0y - m1y
-    return max(dx * dx + dy * dy + (a0 + c0) + (a1 + c1) - 2.0 * cross, 0.0)
+    w2: float = max(dx * dx + dy * dy + (a0 + c0) + (a1 + c1) - 2.0 * cross, 0.0)
+    return w2
 
 
 @njit(cache=True, nogil=True)

@@ -10,6 +10,7 @@ which keeps every 2x2 formula a few elementwise operations.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -107,7 +108,7 @@ def prune_weights(weights: np.ndarray, min_weight: float) -> np.ndarray:
     """
     heaviest = weights == weights.max(axis=-1, keepdims=True)
     kept = np.where((weights >= min_weight) | heaviest, weights, 0.0)
-    return kept / kept.sum(axis=-1, keepdims=True)
+    return cast(np.ndarray, kept / kept.sum(axis=-1, keepdims=True))
 
 
 def prune_components(mixtures: np.ndarray, min_weight: float) -> np.ndarray:

@@ -68,7 +68,8 @@ def _evaluate(
         total += r[k]
     for k in range(m):
         r[k] /= total
-    return top + np.log(total)
+    log_p: float = top + np.log(total)
+    return log_p
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")

@@ -18,6 +18,7 @@ The loops are compiled (``mode_kernels.py``); this module is their numpy interfa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -90,7 +91,7 @@ def _log_joint(x: np.ndarray, mean: np.ndarray, prec: np.ndarray, logc: np.ndarr
     dx = x[:, None, 0] - mean[..., 0]
     dy = x[:, None, 1] - mean[..., 1]
     quad = prec[..., 0] * dx * dx + 2.0 * prec[..., 1] * dx * dy + prec[..., 2] * dy * dy
-    return logc - 0.5 * quad
+    return cast(np.ndarray, logc - 0.5 * quad)
 
 
 def log_density(
@@ -101,7 +102,7 @@ def log_density(
     t = mixture_terms(means[None], covs[None], weights[None])
     lj = _log_joint(np.asarray(x, dtype=np.float64), t.mean, t.prec, t.logc)
     top = lj.max(axis=1)
-    return top + np.log(np.exp(lj - top[:, None]).sum(axis=1))
+    return cast(np.ndarray, top + np.log(np.exp(lj - top[:, None]).sum(axis=1)))
 
 
 @dataclass(frozen=True)

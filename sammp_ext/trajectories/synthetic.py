@@ -11,6 +11,7 @@ lateral, y longitudinal (travel towards +y); metres and seconds.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -77,7 +78,7 @@ def _allocate(probabilities: np.ndarray, n_components: int) -> np.ndarray:
     count = 1 + np.floor(share).astype(int)
     rest = n_components - count.sum()
     count[np.argsort(share - np.floor(share))[::-1][:rest]] += 1
-    return count
+    return cast(np.ndarray, count)
 
 
 def scenario_mixture(

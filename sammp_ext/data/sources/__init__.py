@@ -10,7 +10,7 @@ import importlib
 import inspect
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from sammp_ext.data.schema import Recording
 from sammp_ext.errors import ConfigError, DataError
@@ -20,7 +20,7 @@ SOURCES: dict[str, tuple[str, str]] = {
     "ngsim": ("sammp_ext.data.sources.ngsim", "read_ngsim"),
     "deo-mat": ("sammp_ext.data.sources.deo_mat", "read_deo_mat"),
     "sumo": ("sammp_ext.data.sources.sumo", "read_sumo"),
-    "tracks": ("sammp_ext.data.sources.tracks", "read_tracks"),
+    "tracks": ("sammp_ext.data.sources.tracks", "read_tracks_file"),
 }
 
 
@@ -29,7 +29,7 @@ def reader(kind: str) -> Callable[..., list[Recording]]:
     if kind not in SOURCES:
         raise DataError(f"unknown data source {kind!r}; expected one of {', '.join(SOURCES)}")
     module, name = SOURCES[kind]
-    return getattr(importlib.import_module(module), name)
+    return cast(Callable[..., list[Recording]], getattr(importlib.import_module(module), name))
 
 
 # readers that can also hand over one recording at a time (bounded memory in `prepare`)
@@ -52,7 +52,8 @@ def iter_source(kind: str, path: str | Path, **options: Any) -> Iterator[Recordi
     _check_options(kind, read, options)
     if kind in ITERATORS:
         module, name = ITERATORS[kind]
-        return getattr(importlib.import_module(module), name)(path, **options)
+        stream = getattr(importlib.import_module(module), name)(path, **options)
+        return cast(Iterator[Recording], stream)
     return iter(read(path, **options))
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -58,7 +58,7 @@ def _read_info(folder: Path) -> dict[str, Any]:
         raise DataError(
             f"{path}: format {info['format']!r}, expected {INFO_FORMAT!r} or {SET_FORMAT!r}"
         )
-    return info
+    return cast(dict[str, Any], info)
 
 
 def _codes(table: pa.Table, name: str) -> tuple[np.ndarray, list[str]]:
@@ -94,7 +94,7 @@ def _vehicle_ids(codes: np.ndarray, names: list[str], frame: np.ndarray) -> np.n
     order = np.lexsort((np.argsort(np.argsort(np.array(names, dtype=object))), first))
     rank = np.empty(len(names), dtype=np.int64)
     rank[order] = np.arange(1, len(names) + 1)
-    return rank[codes]
+    return cast(np.ndarray, rank[codes])
 
 
 def _lookup(
@@ -112,7 +112,7 @@ def _lookup(
             f"{path}: column {column!r} has value {unknown[0]!r}, "
             f"expected one of {sorted(table)[:12]}"
         )
-    return np.array([table[n] for n in names], dtype=dtype)[codes]
+    return cast(np.ndarray, np.array([table[n] for n in names], dtype=dtype)[codes])
 
 
 def read_sumo(path: Path) -> list[Recording]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pyarrow as pa
@@ -27,7 +28,7 @@ _STRINGS = frozenset({"recording", "vehicle_class"})
 _EXPECTED = "a tracks file with columns frame, vehicle_id, x, y"
 
 
-def read_tracks(
+def read_tracks_file(
     path: str | Path, *, hz: float = 10.0, units: str = "m", progress: bool = True
 ) -> list[Recording]:
     """Read a ``.csv`` or ``.parquet`` tracks file; recordings in order of their names.
@@ -130,7 +131,7 @@ def _strings(
     empty = np.flatnonzero(pc.fill_null(pc.equal(column, ""), True).to_numpy())
     if len(empty):
         raise DataError(f"{path}: row {int(rows[empty[0]])}, column {name!r}: empty, expected text")
-    return values
+    return cast(np.ndarray, values)
 
 
 def _classes(path: Path, table: pa.Table, rows: np.ndarray) -> np.ndarray | None:
@@ -145,7 +146,7 @@ def _classes(path: Path, table: pa.Table, rows: np.ndarray) -> np.ndarray | None
             f"{path}: row {int(rows[bad[0]])}, column 'vehicle_class': {values[bad[0]]!r}, "
             f"expected one of {', '.join(VEHICLE_CLASSES)}"
         )
-    return values
+    return cast(np.ndarray, values)
 
 
 def _split(tracks: pa.Table, hz: float, path: Path) -> list[Recording]:
