@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench results results-real calibrate clean
+.PHONY: setup test test-fast lint demo bench results results-real calibrate clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,10 @@ lint: setup
 
 test: setup lint
 	$(BIN)/python -m pytest -q
+
+# The unit tests without the end-to-end ones (pytest -m "not slow"): under a minute.
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not slow"
 
 demo: setup
 	$(BIN)/sammp-ext demo

@@ -254,7 +254,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _track(args: argparse.Namespace) -> int:
-    from sammp_ext.track import track_split
+    from sammp_ext.inference.track import track_split
 
     _set_threads(args)
     out = track_split(

@@ -221,6 +221,7 @@ class ModelConfig(_Checked):
     layer_norm: bool = False  # layer normalisation after each residual attention
     input_scale_m: float = 10.0  # positions are divided by this before the encoder [m]
     means: Literal["cumsum", "direct"] = "cumsum"  # summed per-step displacements, or direct
+    lstm: Literal["auto", "fused", "torch"] = "auto"  # LSTM implementation (same weights)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -257,6 +258,7 @@ class TrainConfig(_Checked):
     grad_clip: float = 5.0  # gradient norm clipping threshold (0 = no clipping)
     seed: int = 0  # seed of weights, shuffling and dropout
     device: str = "auto"  # auto (cuda when present), cpu, cuda, cuda:1 ...
+    precision: Literal["fp32", "bf16", "fp16"] = "fp32"  # autocast of the forward; loss in fp32
     out: str = "runs"  # folder of run folders; a run goes to out/NAME
     max_batches_per_epoch: int = 0  # 0 = the whole split; else cap (for quick runs)
     max_val_batches: int = 0  # 0 = the whole validation split

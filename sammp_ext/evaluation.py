@@ -25,13 +25,13 @@ from sammp_ext.data.batch import SceneBatch
 from sammp_ext.data.dataset import SceneDataset, iter_batches
 from sammp_ext.errors import SammpError
 from sammp_ext.inference import load_trained, resolve_device
+from sammp_ext.inference.track import track_batch
 from sammp_ext.metrics import PAPER_HORIZONS_S, MetricAccumulator, Rule
 from sammp_ext.metrics.trajectory_set import (
     SET_INDICATORS,
     TrajectorySetAccumulator,
     trajectory_set_errors,
 )
-from sammp_ext.track import track_batch
 from sammp_ext.trajectories import TrackingParams
 
 INDICATORS = ("mnll", "rmse", "fde", "mr")

@@ -284,6 +284,7 @@ def _eval_json(out: Path, variant: str, seed: int) -> dict[str, Any]:
     return json.loads((run_dir(out, variant, seed) / EVAL_FILE).read_text())
 
 
+@pytest.mark.slow
 def test_csv_mean_std_equal_numpy_over_seed_files(ran: AblationResult) -> None:
     rows = _csv_rows(ran.csv_path)
     assert list(rows) == ["n_mix=1", "n_mix=2"]
@@ -305,6 +306,7 @@ def test_csv_mean_std_equal_numpy_over_seed_files(ran: AblationResult) -> None:
     assert ran.trained == 4 and ran.skipped == 0 and not ran.failures
 
 
+@pytest.mark.slow
 def test_reports_are_written(ran: AblationResult) -> None:
     assert ran.plot_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = ran.md_path.read_text()
@@ -325,6 +327,7 @@ def test_finished_runs_are_skipped(ran: AblationResult, monkeypatch: pytest.Monk
     assert _csv_rows(again.csv_path) == _csv_rows(ran.csv_path)
 
 
+@pytest.mark.slow
 def test_killed_run_resumes(base: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     ablation = load_ablation(
         _ablation(base, "resume", "seeds = [3]\n[set]\ntrain.epochs = 2\n[grid]\nmodel.n_mix = [2]")
@@ -372,6 +375,7 @@ def test_killed_run_resumes(base: Path, tmp_path: Path, monkeypatch: pytest.Monk
     assert calls == [True, False, True] and again.records[0].epochs == 3
 
 
+@pytest.mark.slow
 def test_jobs_2_equals_jobs_1(ran: AblationResult, tmp_path: Path) -> None:
     one_seed = dataclasses.replace(ran.ablation, seeds=(1,))  # one run per process
     parallel = run_ablation(one_seed, out=tmp_path, jobs=2, progress=False)
@@ -457,6 +461,7 @@ def _without_keys(config: Any, keys: Any) -> dict[str, Any]:
     return raw
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SHIPPED_SCENARIOS))
 def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
     varied = SHIPPED_SCENARIOS[name]

@@ -76,6 +76,7 @@ def test_each_scenario_is_its_own_ablation(folder: Path) -> None:
     assert {r.config.model.n_mix for r in slow.runs() if r.variant == "one"} == {1}
 
 
+@pytest.mark.slow
 def test_overview_cells_are_t_intervals_over_the_runs(folder: Path, tmp_path: Path) -> None:
     result = run_ablation(load_ablation(folder / "where.toml"), out=tmp_path, progress=False)
     assert len(result.scenarios) == 2 and result.trained == 10 and not result.failures

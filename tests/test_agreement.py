@@ -15,7 +15,7 @@ from sammp_ext.config import LanesConfig, ScenesConfig, load_config
 from sammp_ext.data.prepare import prepare
 from sammp_ext.evaluation import evaluate
 from sammp_ext.inference.checkpoint import load_checkpoint
-from sammp_ext.track import track_split
+from sammp_ext.inference.track import track_split
 from sammp_ext.training import train
 from tests.synthetic_tracks import driving
 
@@ -55,6 +55,7 @@ def run(caches: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Pa
     return out
 
 
+@pytest.mark.slow
 def test_the_checkpoint_records_its_training_cache(run: Path, caches: dict[str, Path]) -> None:
     data = load_checkpoint(run / "last.pt").data
     assert data is not None and data["protocol"]["scenes"]["history"] == 16
@@ -62,6 +63,7 @@ def test_the_checkpoint_records_its_training_cache(run: Path, caches: dict[str, 
     assert data["fingerprint"] in manifest
 
 
+@pytest.mark.slow
 def test_other_scenes_are_refused_by_evaluate_track_and_the_cli(
     run: Path, caches: dict[str, Path], tmp_path: Path
 ) -> None:
@@ -80,6 +82,7 @@ def test_other_scenes_are_refused_by_evaluate_track_and_the_cli(
     evaluate([run], cache=caches["other-lanes"], max_batches=1, progress=False)
 
 
+@pytest.mark.slow
 def test_resume_on_another_cache_is_refused(
     caches: dict[str, Path], tmp_path: Path, run: Path
 ) -> None:

@@ -138,6 +138,7 @@ def test_general_case_is_universal_kriging() -> None:
             np.testing.assert_allclose(out[i, :, 0, 2 + axis] ** 2, var, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_fit_recovers_the_noise_of_simulated_data() -> None:
     rng = np.random.default_rng(2)
     q, r = (0.3, 1.5), (0.02, 0.08)

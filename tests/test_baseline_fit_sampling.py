@@ -30,6 +30,7 @@ def caches(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return out[0], out[1]
 
 
+@pytest.mark.slow
 def test_the_fit_does_not_depend_on_the_cache_order(caches: tuple[Path, Path]) -> None:
     ab, ba = caches
     dataset = SceneDataset(ab, "train")

@@ -272,6 +272,7 @@ def test_prepare_from_config_reads_ngsim_raw_text(tmp_path: Path) -> None:
     assert prepare_from_config(config, progress=False).skipped
 
 
+@pytest.mark.slow
 def test_a_recording_is_released_before_the_next_is_read(tmp_path: Path, source: Path) -> None:
     # peak memory bounded by one recording: prepare keeps no reference to a recording it
     # has written while the reader makes the next one

@@ -81,6 +81,7 @@ def test_an_edited_manifest_is_not_up_to_date(tmp_path: Path) -> None:
     assert _build(out) == 1
 
 
+@pytest.mark.slow
 def test_prepare_verify_on_the_command_line(tmp_path: Path) -> None:
     out = tmp_path / "cache"
     _build(out)

@@ -85,6 +85,7 @@ def test_the_search_space_leaves_out_what_the_scenario_lacks() -> None:
     assert "sigma" in curve
 
 
+@pytest.mark.slow
 def test_calibrate_writes_the_best_trial_as_a_config_and_resumes(
     real: TrafficStats, tmp_path: Path
 ) -> None:
@@ -108,6 +109,7 @@ def test_calibrate_writes_the_best_trial_as_a_config_and_resumes(
         )
 
 
+@pytest.mark.slow
 def test_a_warm_start_runs_the_best_earlier_trials_first(
     real: TrafficStats, tmp_path: Path
 ) -> None:
@@ -129,6 +131,7 @@ def test_a_warm_start_runs_the_best_earlier_trials_first(
         calibrate(BASE, real, tmp_path / "c.toml", trials=1, warm_start=tmp_path / "none.log")
 
 
+@pytest.mark.slow
 def test_repeats_pool_the_statistics_of_several_seeds(real: TrafficStats, tmp_path: Path) -> None:
     from sammp_ext.stats import compare_stats
 
@@ -146,6 +149,7 @@ def test_repeats_pool_the_statistics_of_several_seeds(real: TrafficStats, tmp_pa
         calibrate(BASE, real, tmp_path / "x.toml", trials=1, repeats=0)
 
 
+@pytest.mark.slow
 def test_the_reference_parameters_score_better_than_others(real: TrafficStats) -> None:
     """The objective calibrates: the run's own parameters (another seed) match its
     statistics better than a run of very different traffic does."""
@@ -164,6 +168,7 @@ def test_the_reference_parameters_score_better_than_others(real: TrafficStats) -
         assert same < distance(other, Path(tmp) / "other")
 
 
+@pytest.mark.slow
 def test_a_killed_calibration_leaves_a_resumable_study_and_no_toml(
     real: TrafficStats, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -189,6 +194,7 @@ def test_a_killed_calibration_leaves_a_resumable_study_and_no_toml(
     assert resumed.trials == 3 and load_config(out).simulation == resumed.config
 
 
+@pytest.mark.slow
 def test_sumo_failing_on_every_trial_is_a_clear_error(
     real: TrafficStats, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -19,6 +19,7 @@ def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_simulate_writes_resolved_config(simulated: Path) -> None:
     config = load_config(simulated / "config.toml")
     assert config.simulation.scenario == "merge"

@@ -62,6 +62,7 @@ def test_sections_built_in_python_are_checked_too() -> None:
         ScenesConfig(split_train=0.8, split_val=0.7)
 
 
+@pytest.mark.slow
 def test_the_cli_exits_with_2_and_writes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "run"
     result = subprocess.run(

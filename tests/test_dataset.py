@@ -77,6 +77,7 @@ def reference(scenes: pa.Table, recs: list[Recording], i: int) -> dict[str, np.n
     return {"vehicles": np.array(vehicles), "origin": origin, "traj": traj, "mask": mask}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hz", [10.0, 25.0])
 def test_batch_equals_a_per_scene_reference(
     cache: Path, recs: list[Recording], hz: float, tmp_path: Path

@@ -13,7 +13,9 @@ import pytest
 
 import sammp_ext.demo as demo_module
 from sammp_ext.demo import busiest_scene, demo_config, run_demo
-from sammp_ext.track import TRAJECTORY_SCHEMA
+from sammp_ext.inference.track import TRAJECTORY_SCHEMA
+
+pytestmark = pytest.mark.slow  # the demo end to end
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from sammp_ext.config import config_reference
 
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_config_reference_is_current() -> None:
     written = (REPO / "docs" / "config.md").read_text()
     assert written == config_reference() + "\n", (

@@ -90,6 +90,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return result.run_dir, cache
 
 
+@pytest.mark.slow
 def test_run_equals_metric_code_by_hand(trained: tuple[Path, Path]) -> None:
     run, cache = trained
     result = evaluate([run], cache=cache, split="val", batch_size=7, progress=False)
@@ -108,6 +109,7 @@ def test_run_equals_metric_code_by_hand(trained: tuple[Path, Path]) -> None:
             )
 
 
+@pytest.mark.slow
 def test_cli_json_and_table(trained: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
     run, cache = trained
     assert main(["evaluate", str(run), "--data", str(cache), "--baseline", "cv", "--json"]) == 0

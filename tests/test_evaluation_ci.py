@@ -73,6 +73,7 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_evaluate_reports_intervals_in_json_and_table(
     cache: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -19,8 +19,8 @@ from lanes import Centerline
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import DataError
 from sammp_ext.inference.forecaster import Forecaster, predict_file, write_forecast
+from sammp_ext.inference.track import TRAJECTORY_SCHEMA, track_batch
 from sammp_ext.models import build_model
-from sammp_ext.track import TRAJECTORY_SCHEMA, track_batch
 from tests.small_run import recording, small_run
 from tests.synthetic_tracks import straight_centerlines
 
@@ -52,6 +52,7 @@ def _crowded_scenes(dataset: SceneDataset, n: int) -> list[int]:
     return [int(k) for k in np.argsort(-counts, kind="stable")[:n]]
 
 
+@pytest.mark.slow
 def test_array_equals_model_on_dataset_batch(
     run: tuple[Path, Path], forecaster: Forecaster
 ) -> None:

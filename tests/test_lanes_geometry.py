@@ -49,6 +49,7 @@ def test_project_corner_hand_worked() -> None:
     np.testing.assert_allclose(d, [-math.sqrt(8), 1.0, 1.0, -1.0], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_project_circle_arc_exact_positions() -> None:
     # counter-clockwise arc, radius 50: left of travel is towards the centre
     radius = 50.0
@@ -87,6 +88,7 @@ def test_project_nonfinite() -> None:
     assert (s[1], d[1]) == pytest.approx((0.5, 1.0))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("wiggly", [False, True])
 def test_nearest_centerline_matches_shapely(wiggly: bool) -> None:
     rng = np.random.default_rng(11 + wiggly)
@@ -153,6 +155,7 @@ def test_lateral_bands() -> None:
         lateral_bands(x, 0.0)
 
 
+@pytest.mark.slow
 def test_lanes_imports_without_torch() -> None:
     code = "import sys, lanes; assert 'torch' not in sys.modules, 'lanes imported torch'"
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -61,6 +61,7 @@ def test_nearest_first_distance_and_padding() -> None:
 # tolerance: the resampling's chord error (spacing^2 / 8R: 1.25 mm at 1 m) plus the polyline's
 # own projection shift for an origin 2 m off it (2 m x half the 0.03 deg turn per vertex)
 @pytest.mark.parametrize("spacing, tol", [(1.0, 2e-3), (0.1, 6e-4)])
+@pytest.mark.slow
 def test_circular_arc_known_arc_lengths(spacing: float, tol: float) -> None:
     radius = 100.0
     a = np.linspace(0.0, math.pi, 6000)  # counter-clockwise, length 100 pi
@@ -79,6 +80,7 @@ def test_circular_arc_known_arc_lengths(spacing: float, tol: float) -> None:
     np.testing.assert_allclose(got[inside], expect[inside], atol=tol)
 
 
+@pytest.mark.slow
 def test_against_shapely_oracle() -> None:
     rng = np.random.default_rng(3)
     lanes = []

@@ -53,6 +53,7 @@ models = st.sampled_from(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None)
 @given(config=models, seed=st.integers(0, 2**16), v=st.integers(1, 8), data=st.data())
 def test_equivariant_to_any_permutation_of_vehicles_and_invariant_to_lane_order(
@@ -71,6 +72,7 @@ def test_equivariant_to_any_permutation_of_vehicles_and_invariant_to_lane_order(
     torch.testing.assert_close(model.forecast(**permuted), out[:, perm], atol=ATOL, rtol=0)
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None)
 @given(
     config=models,
@@ -105,6 +107,7 @@ def test_padding_vehicles_and_lanes_do_not_change_real_outputs(
     validate(got)
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(
     config=st.sampled_from([SMALL, LANES, dataclasses.replace(LANES, dropout=0.3)]),

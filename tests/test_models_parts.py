@@ -72,6 +72,7 @@ def test_sequence_lstm_equals_nn_lstm(steps: int) -> None:
     _assert_same_gradients(mine, ref, x, out, expected)
 
 
+@pytest.mark.slow
 def test_lstm_backward_passes_gradcheck() -> None:
     seq, rep = LSTM(3, 4).double(), RepeatedInputLSTM(3, 4).double()
     xs = torch.randn(5, 2, 3, dtype=torch.double, requires_grad=True)

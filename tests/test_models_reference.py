@@ -26,7 +26,7 @@ CONFIGS = {
 }
 
 
-@pytest.mark.parametrize("frame", ["world", "ego_heading"])
+@pytest.mark.parametrize("frame", ["world", pytest.param("ego_heading", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_the_fast_model_forecasts_what_the_reference_computes(name: str, frame: str) -> None:
     torch.manual_seed(3)
@@ -46,6 +46,7 @@ def _loss(model: SAMMP | ReferenceSAMMP, batch: dict[str, torch.Tensor]) -> torc
     return mixture_nll(mixture, target, mask)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", [SMALL, LANES], ids=["base", "lanes"])
 def test_the_hand_written_lstm_backward_gives_the_gradients_of_nn_lstm(config: ModelConfig) -> None:
     fast = _model(config, seed=5).train()
@@ -78,6 +79,7 @@ def test_padding_vehicles_get_the_fast_models_placeholder() -> None:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", [SMALL, LANES], ids=["base", "lanes"])
 def test_both_lstm_recurrences_compute_the_same_forecast_and_gradients(config: ModelConfig) -> None:
     fused = _model(config, seed=6).train()
@@ -89,3 +91,17 @@ def test_both_lstm_recurrences_compute_the_same_forecast_and_gradients(config: M
     for (name, a), b in zip(fused.named_parameters(), plain.parameters(), strict=True):
         assert a.grad is not None and b.grad is not None, name
         torch.testing.assert_close(a.grad, b.grad, atol=1e-5, rtol=1e-4, msg=name)
+
+
+def test_one_set_of_weights_serves_every_lstm_choice() -> None:
+    """``model.lstm`` chooses an implementation, not parameters: the weights of a model built
+    with one choice load into a model built with another and forecast the same."""
+    batch = _batch(3, b=2, v=4)
+    torch.manual_seed(8)
+    fused = build_model(dataclasses.replace(LANES, lstm="fused"), n_pred=4).eval()
+    out = fused.forecast(**batch)
+    for choice in ("torch", "auto"):
+        other = build_model(dataclasses.replace(LANES, lstm=choice), n_pred=4).eval()  # type: ignore[arg-type]
+        other.load_state_dict(fused.state_dict())
+        assert other.encoder.lstm.recurrence == choice
+        torch.testing.assert_close(other.forecast(**batch), out, atol=2e-5, rtol=0)

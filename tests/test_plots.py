@@ -32,7 +32,7 @@ from sammp_ext.plots import (
 from sammp_ext.trajectories import Trajectories
 from tests.small_run import small_run
 
-pytestmark = pytest.mark.usefixtures("one_thread")
+pytestmark = [pytest.mark.usefixtures("one_thread"), pytest.mark.slow]  # a trained run
 
 
 @pytest.fixture(scope="module")

@@ -319,6 +319,7 @@ def test_lane_ids_from_bands_centerlines_and_data() -> None:
         build_scenes(_no_lane_ids(x), ScenesConfig(), LanesConfig(assign="centerlines"))
 
 
+@pytest.mark.slow
 def test_deo_compat_splits_in_single_precision_as_matlab_does() -> None:
     """0.7 in single precision is 0.699999988079071...; times 45 that is 31.4999994636, whose
     nearest single is 31.5 (ulp 1.9e-6), which MATLAB rounds up to 32; in double, 0.7 * 45 =

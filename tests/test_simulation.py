@@ -23,6 +23,8 @@ from sammp_ext.simulation import SimulationResult, SumoError, simulate
 from sammp_ext.simulation.binaries import find_binary
 from sammp_ext.simulation.scenarios import LANE_WIDTH_M
 
+pytestmark = pytest.mark.slow  # SUMO runs
+
 skip_without_sumo()
 
 SECONDS, WARMUP = 30.0, 10.0

@@ -31,6 +31,8 @@ from sammp_ext.simulation.scenarios import (
     us101,
 )
 
+pytestmark = pytest.mark.slow  # SUMO runs
+
 skip_without_sumo()
 
 

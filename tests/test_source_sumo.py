@@ -116,6 +116,7 @@ def _straight_rows(vehicles: int, frames: int) -> list[tuple]:
     ]
 
 
+@pytest.mark.slow
 def test_position_noise_has_the_configured_std(tmp_path: Path) -> None:
     rows = _straight_rows(60, 300)
     clean = read_sumo(_folder(tmp_path / "clean", rows))[0].tracks

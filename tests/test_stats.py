@@ -285,6 +285,7 @@ def tracks_csv(path: Path, vehicles: int = 12, seconds: float = 30.0) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_cli_json_and_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     csv = tracks_csv(tmp_path / "small.csv")
     base = ["stats", str(csv), "--source", "tracks", "--hz", "10"]
@@ -371,6 +372,7 @@ def test_cache_gives_the_raw_statistics(tmp_path: Path) -> None:
         np.testing.assert_allclose(np.sort(b), np.sort(a), rtol=1e-4, atol=tol, err_msg=name)
 
 
+@pytest.mark.slow
 def test_real_us101_subset(shared_data: Path) -> None:
     """The shared real NGSIM US-101 subset: the traffic its README describes (congested
     peak, speeds 4.4 / 10.9 / 16.9 m/s at p10 / p50 / p90)."""
@@ -389,6 +391,7 @@ def test_real_us101_subset(shared_data: Path) -> None:
     assert stats.percentiles("space_headway", (50,))[0] > 50.0
 
 
+@pytest.mark.slow
 def test_sumo_folder_and_its_cache(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A simulation read raw (lane ids from SUMO, arc length on the reference line) and
     from the cache prepared from it give the same statistics."""

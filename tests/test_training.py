@@ -110,6 +110,7 @@ def _comparable(records: list[dict]) -> list[tuple]:
     return [tuple(r[k] for k in keys) for r in records]
 
 
+@pytest.mark.slow
 def test_run_folder_metrics_checkpoints_and_learning(cache: Path, tmp_path: Path) -> None:
     config = _config(
         "train.epochs=2", "train.max_batches_per_epoch=5", "train.log_every=2",
@@ -150,6 +151,7 @@ def test_run_folder_metrics_checkpoints_and_learning(cache: Path, tmp_path: Path
     assert result.best_val_mnll < untrained.val_mnll - 0.1
 
 
+@pytest.mark.slow
 def test_validation_mnll_is_the_nll_mean_over_valid_future_steps(cache: Path, tmp_path: Path):
     config = _config("train.epochs=1", "train.max_batches_per_epoch=3", "train.max_val_batches=3")
     result = train(config, data=cache, out=tmp_path / "run", progress=False)
@@ -203,6 +205,7 @@ def _wait_for_checkpoint(path: Path, step: int, proc: subprocess.Popen, timeout:
     pytest.fail(f"no checkpoint of step {step} at {path} within {timeout} s")
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(cache: Path, tmp_path: Path):
     # Dropout draws from the torch RNG, so the RNG states must be restored too.
     config = _config(
@@ -240,6 +243,7 @@ def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(cache: Path, tm
     )
 
 
+@pytest.mark.slow
 def test_resume_from_an_epoch_end_with_more_epochs_equals_one_longer_run(cache: Path, tmp_path):
     # The cosine schedule depends on the run's length, so only this one extends exactly.
     short = _config(
@@ -295,6 +299,7 @@ def test_existing_run_is_refused_without_resume_and_mismatches_are_named(cache: 
               progress=False)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_lane_variant_trains_and_load_model_gives_the_trained_model(cache: Path, tmp_path):
     config = _config("model.lanes=true", "train.epochs=1", "train.max_batches_per_epoch=2")
     result = train(config, data=cache, out=tmp_path / "run", progress=False)
@@ -325,6 +330,7 @@ _RANK_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_two_processes_take_the_single_process_steps_on_the_union_batch(cache: Path, tmp_path):
     # Global batch 8 = 2 x 4 scenes per rank; no dropout, so both runs draw nothing at random.
     config = _config("train.epochs=1", "train.max_batches_per_epoch=3", "train.log_every=1")

@@ -168,6 +168,7 @@ def test_a_missing_or_empty_init_exits_2_naming_it(
         train(_config(), data=cache, out=tmp_path / "c", init=not_a_checkpoint, progress=False)
 
 
+@pytest.mark.slow
 def test_resume_wins_over_init(
     cache: Path, base: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -40,6 +40,7 @@ def check_feasible(a, b, plans):
     assert plans.min() >= 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", [(6, 6), (3, 5), (5, 2), (1, 4), (4, 1), (8, 7)])
 def test_cost_equals_linprog_on_random_problems(shape):
     rng = np.random.default_rng(sum(shape))

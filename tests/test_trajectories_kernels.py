@@ -99,6 +99,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_tracker_equals_the_batch_functions(case):
     params = TrackingParams(**CASES[case])
@@ -110,6 +111,7 @@ def test_tracker_equals_the_batch_functions(case):
             np.testing.assert_array_equal(getattr(got, field), want[field], err_msg=field)
 
 
+@pytest.mark.slow
 def test_climb_shortcut_changes_nothing(monkeypatch):
     """Climbs that reach a maximum found before stop there; without that, the same result."""
     mixtures = np.concatenate(

@@ -82,6 +82,7 @@ def test_more_modes_than_components_needs_the_pair_seeds():
     assert len(modes_of(means, covs, weights, pair_seeds=True)) == 3
 
 
+@pytest.mark.slow
 def test_random_mixtures_match_grid_search():
     rng = np.random.default_rng(0)
     for _ in range(6):

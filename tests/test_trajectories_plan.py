@@ -24,6 +24,7 @@ def lp(a, b, c, extra_eq=None):
     return res.fun
 
 
+@pytest.mark.slow
 def test_gated_plan_moves_the_least_gated_mass_then_is_cheapest():
     rng = np.random.default_rng(0)
     for _ in range(40):
@@ -66,6 +67,7 @@ def test_stopped_agent_gate_is_a_disc():
     np.testing.assert_array_equal(ok[0, 0], [[True, False], [False, True]])
 
 
+@pytest.mark.slow
 def test_mixture_w2():
     rng = np.random.default_rng(1)
     means = rng.normal(size=(3, 4, 2))

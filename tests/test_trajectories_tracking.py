@@ -132,6 +132,7 @@ def test_batch_equals_single_agents_chunks_threads_and_pot():
     assert len(list(batch)) == 9
 
 
+@pytest.mark.slow
 def test_interpolation_ends_and_geodesic():
     data = synthetic_set(1, seed=7)
     tr = track_modes(data.mixtures[0])

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from sammp_ext.data.batch import SceneBatch
+from sammp_ext.inference.track import TRAJECTORY_SCHEMA, track_batch, tracked_rows
 from sammp_ext.metrics.trajectory_set import TrajectorySetAccumulator, trajectory_set_errors
-from sammp_ext.track import TRAJECTORY_SCHEMA, track_batch, tracked_rows
 
 
 def _case() -> dict[str, np.ndarray]:

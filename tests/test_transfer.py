@@ -24,6 +24,8 @@ from sammp_ext.experiments.transfer import load_transfer, run_transfer
 from sammp_ext.metrics.intervals import seed_interval
 from sammp_ext.simulation import simulate
 
+pytestmark = pytest.mark.slow  # trained runs
+
 skip_without_sumo()
 
 SIM = """
@@ -100,7 +102,6 @@ def experiment(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root / "exp.toml"
 
 
-@pytest.mark.slow
 def test_transfer_trains_evaluates_and_summarises(
     experiment: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -36,6 +36,7 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_an_out_that_is_a_file_or_lies_under_one(cache: Path, tmp_path: Path) -> None:
     (tmp_path / "afile").write_text("mine\n")
     for out, said in (("afile", "afile: is a file"), ("afile/run", "lies under the file")):

@@ -1,5 +1,6 @@
-"""``SceneBatch``: B padded scenes, the one input type of the model, with the two builders
-that the dataset and the ``Forecaster`` share: ``collate_scenes`` and ``lane_window_batch``.
+"""``SceneBatch``: B padded scenes, the one input type of the model, and its builders:
+``collate_scenes`` (the DataLoader's), ``lane_window_batch`` (lane windows, shared by the
+dataset and the ``Forecaster``) and ``one_scene_batch`` (a scene from world positions).
 """
 
 from __future__ import annotations
@@ -96,6 +97,38 @@ def collate_scenes(items: SceneBatch | Sequence[SceneBatch]) -> SceneBatch:
         cat = _pad_cat(parts, range(1, min(ndim, 3)))
         values[f.name] = cat - 1 if f.name == "vehicle_id" else cat
     return SceneBatch(**values)  # type: ignore[arg-type]
+
+
+def one_scene_batch(
+    points: np.ndarray,
+    valid: np.ndarray,
+    ids: np.ndarray,
+    ego: int,
+    t0: int,
+    future: int,
+    lanes: torch.Tensor | None = None,
+    lane_mask: torch.Tensor | None = None,
+) -> SceneBatch:
+    """One scene in the dataset's layout from world positions: ``points`` (V, H, 2) [m],
+    ``valid`` (V, H), ``ids`` (V,); everything relative to vehicle ``ego``'s current (last)
+    position, which becomes ``origin``; ``future`` empty future steps; lanes (1, L, P, 2)
+    relative to that origin (``lane_window_batch``) and their mask, when given."""
+    origin = points[ego, -1].copy()
+    rel = np.where(valid[..., None], points - origin, 0.0).astype(np.float32)
+    v = len(valid)
+    return SceneBatch(
+        hist=torch.from_numpy(rel)[None],
+        hist_mask=torch.from_numpy(valid.copy())[None],
+        fut=torch.zeros(1, v, future, 2),
+        fut_mask=torch.zeros(1, v, future, dtype=torch.bool),
+        agent_mask=torch.ones(1, v, dtype=torch.bool),
+        ego_index=torch.tensor([ego]),
+        origin=torch.from_numpy(origin)[None],
+        scene_id=torch.tensor([t0]),
+        vehicle_id=torch.from_numpy(ids)[None],
+        lanes=lanes,
+        lane_mask=lane_mask,
+    )
 
 
 def lane_window_batch(

@@ -289,7 +289,8 @@ def recording_origin(xy: np.ndarray) -> np.ndarray:
     metre (0 for none); the cache stores positions relative to it."""
     if len(xy) == 0:
         return np.zeros(2)
-    return np.round((xy.min(axis=0) + xy.max(axis=0)) / 2)
+    middle: np.ndarray = np.round((xy.min(axis=0) + xy.max(axis=0)) / 2)
+    return middle
 
 
 def describe_files(cache_dir: Path) -> dict[str, dict[str, Any]]:

@@ -151,7 +151,8 @@ def lane_counts(recording: Recording, scenes: RecordingScenes, lanes: LanesConfi
         return np.zeros(scenes.num_scenes, dtype=np.int64)
     windows = LaneWindows(list(recording.centerlines))
     near = windows.lane_counts(scenes.xy[scenes.ego_row], lanes.max_distance_m)
-    return np.minimum(near, lanes.max_lanes)
+    counts: np.ndarray = np.minimum(near, lanes.max_lanes)
+    return counts
 
 
 class _SplitStats:

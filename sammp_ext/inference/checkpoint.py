@@ -24,6 +24,9 @@ from sammp_ext.io import atomic_path
 FORMAT = "sammp-ext-checkpoint"
 VERSION = 3  # 2: no scheduler state; 3: model.means, scenes.frame
 LAST, BEST = "last.pt", "best.pt"
+# [model] keys that choose how the same function is computed, not what: any value loads
+# any checkpoint, and a resumed or fine-tuned run may change them.
+IMPLEMENTATION_KEYS = frozenset({"model.lstm"})
 
 
 class CheckpointError(SammpError):
@@ -176,7 +179,11 @@ def check_model_config(checkpoint: Checkpoint, config: ModelConfig) -> None:
             "the model asked for",
             [f"model kind: checkpoint {checkpoint.model_kind!r}, config {expected!r}"],
         )
-    diffs = _section_differences("model", asdict(checkpoint.config.model), asdict(config))
+    diffs = [
+        d
+        for d in _section_differences("model", asdict(checkpoint.config.model), asdict(config))
+        if d.split(":", 1)[0] not in IMPLEMENTATION_KEYS
+    ]
     if diffs:
         raise mismatch(checkpoint, "the model asked for", diffs)
 

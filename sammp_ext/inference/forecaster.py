@@ -20,23 +20,20 @@ from typing import TypeAlias
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
 from lanes import Centerline
 from lanes.window import LaneWindows
 from sammp_ext.config import Config
-from sammp_ext.data.batch import SceneBatch
+from sammp_ext.data.batch import SceneBatch, lane_window_batch, one_scene_batch
+from sammp_ext.data.recent import checked_tracks_table, histories_at, read_tracks_file_recording
 from sammp_ext.data.scenes import frame_step
-from sammp_ext.data.schema import make_tracks_table
-from sammp_ext.data.sources import read_source
-from sammp_ext.data.sources._parse import numeric_column
 from sammp_ext.errors import DataError
 from sammp_ext.inference.loading import load_model
+from sammp_ext.inference.track import TRAJECTORY_SCHEMA, TrackedBatch, track_batch, tracked_rows
 from sammp_ext.io import atomic_path
 from sammp_ext.models import SAMMP
-from sammp_ext.track import TRAJECTORY_SCHEMA, TrackedBatch, track_batch, tracked_rows
 from sammp_ext.trajectories import TrackingParams, Trajectories, TrajectoryBatch
 
 Tracks: TypeAlias = np.ndarray | pa.Table | str | Path
@@ -78,8 +75,9 @@ class Forecast:
         return self.trajectories[self.index_of(vehicle_id)]
 
     def table(self) -> pa.Table:
-        """One row per (vehicle, trajectory, step), ``sammp_ext.track.TRAJECTORY_SCHEMA`` (as
-        ``sammp-ext track`` writes), world frame; ``scene_id`` is ``t0``."""
+        """One row per (vehicle, trajectory, step) in the table ``sammp-ext track`` writes
+        (``sammp_ext.inference.track.TRAJECTORY_SCHEMA``), world frame; ``scene_id`` is
+        ``t0``."""
         v = len(self)
         slots = np.stack([np.zeros(v, dtype=np.int64), np.arange(v)], axis=1)
         world = dataclasses.replace(
@@ -273,38 +271,10 @@ class Forecaster:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """Positions (V, H, 2), mask (V, H), ids (V,) and t0 of the vehicles at ``t0``."""
         if isinstance(tracks, pa.Table):
-            table, where = _table_tracks(tracks, hz, name), "tracks table"
+            table, where = checked_tracks_table(tracks, hz, name), "tracks table"
         else:
-            recordings = read_source("tracks", tracks, hz=hz, units=units)
-            names = [r.name for r in recordings]
-            if name is None and len(recordings) > 1:
-                raise DataError(
-                    f"{tracks}: holds recordings {names}; pass recording= to choose one"
-                )
-            if name is not None and name not in names:
-                raise DataError(f"{tracks}: no recording {name!r}; it holds {names}")
-            table = recordings[names.index(name) if name else 0].tracks
-            where = str(tracks)
-        step = frame_step(hz, self.rate_hz, where)
-        frame = table["frame"].to_numpy()
-        vid = table["vehicle_id"].to_numpy()
-        t0 = int(frame.max()) if t0 is None else int(t0)
-        present = np.unique(vid[frame == t0])
-        if not len(present):
-            raise DataError(
-                f"{where}: no vehicle at frame t0 = {t0} (frames {frame.min()} to {frame.max()})"
-            )
-        h = self.history
-        back = t0 - frame
-        keep = (back >= 0) & (back < h * step) & (back % step == 0) & np.isin(vid, present)
-        v_idx = np.searchsorted(present, vid[keep])
-        h_idx = h - 1 - back[keep] // step
-        points = np.zeros((len(present), h, 2))
-        mask = np.zeros((len(present), h), dtype=bool)
-        points[v_idx, h_idx, 0] = table["x"].to_numpy()[keep]
-        points[v_idx, h_idx, 1] = table["y"].to_numpy()[keep]
-        mask[v_idx, h_idx] = True
-        return points, mask, present.astype(np.int64), t0
+            table, where = read_tracks_file_recording(tracks, hz, units, name), str(tracks)
+        return histories_at(table, t0, self.history, frame_step(hz, self.rate_hz, where), where)
 
     def _fit_history(self, points: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Crop to the last ``history`` points or pad in front with missing points."""
@@ -349,17 +319,10 @@ class Forecaster:
             raise DataError("lanes: expected a non-empty list of lanes.Centerline")
         if self._windows is None or self._windows[0] != lanes:
             self._windows = (lanes, LaneWindows(list(lanes)))
-        cfg = self.config.lanes
-        pts, mask, index = self._windows[1].windows(
-            origin[None],
-            behind_m=cfg.behind_m,
-            ahead_m=cfg.ahead_m,
-            points=cfg.points,
-            max_distance_m=cfg.max_distance_m,
-            max_lanes=cfg.max_lanes,
+        pts, mask = lane_window_batch(
+            [(self._windows[1], np.zeros(1, dtype=np.int64))], origin[None], self.config.lanes
         )
-        n = int((index >= 0).sum())  # nearest first, padding last: as the dataset trims
-        return torch.from_numpy(pts[:, :n].copy()), torch.from_numpy(mask[:, :n].copy())
+        return torch.from_numpy(pts), torch.from_numpy(mask)
 
     def _batch(
         self,
@@ -372,59 +335,10 @@ class Forecaster:
     ) -> SceneBatch:
         """The one-scene batch of the dataset's layout, relative to the ego at t0."""
         origin = points[ego, -1].copy()
-        rel = np.where(valid[..., None], points - origin, 0.0).astype(np.float32)
-        v = len(valid)
-        f = self.config.scenes.future
         lane_pts, lane_mask = self._lane_windows(lanes, origin)
-        return SceneBatch(
-            hist=torch.from_numpy(rel)[None],
-            hist_mask=torch.from_numpy(valid.copy())[None],
-            fut=torch.zeros(1, v, f, 2),
-            fut_mask=torch.zeros(1, v, f, dtype=torch.bool),
-            agent_mask=torch.ones(1, v, dtype=torch.bool),
-            ego_index=torch.tensor([ego]),
-            origin=torch.from_numpy(origin)[None],
-            scene_id=torch.tensor([t0]),
-            vehicle_id=torch.from_numpy(ids)[None],
-            lanes=lane_pts,
-            lane_mask=lane_mask,
+        return one_scene_batch(
+            points, valid, ids, ego, t0, self.config.scenes.future, lane_pts, lane_mask
         )
-
-
-def _table_tracks(table: pa.Table, hz: float, name: str | None) -> pa.Table:
-    """A tracks table (``frame``, ``vehicle_id``, ``x``, ``y`` [m], optional ``recording``)
-    checked and sorted as a tracks file is."""
-    missing = [c for c in ("frame", "vehicle_id", "x", "y") if c not in table.column_names]
-    if missing:
-        raise DataError(
-            f"tracks table: missing column(s) {', '.join(missing)}; it has {table.column_names}"
-        )
-    if "recording" in table.column_names:
-        names = sorted(set(table["recording"].to_pylist()))
-        if name is None and len(names) > 1:
-            raise DataError(f"tracks table: holds recordings {names}; pass recording= to choose")
-        if name is not None:
-            table = table.filter(pc.equal(table["recording"], name))
-            if table.num_rows == 0:
-                raise DataError(f"tracks table: no recording {name!r}; it holds {names}")
-    if table.num_rows == 0:
-        raise DataError("tracks table: holds no rows")
-
-    rows = np.arange(1, table.num_rows + 1)
-
-    def column(key: str, integer: bool = False) -> np.ndarray:
-        return numeric_column(Path("tracks table"), table, key, rows, integer=integer)[0]
-
-    return make_tracks_table(
-        source="tracks table",
-        recording="table",
-        vehicle_id=column("vehicle_id", integer=True).astype(np.int64),
-        frame=column("frame", integer=True).astype(np.int64),
-        hz=hz,
-        x=column("x"),
-        y=column("y"),
-        row_numbers=rows,
-    )
 
 
 def predict_file(

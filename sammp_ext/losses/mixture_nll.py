@@ -51,6 +51,25 @@ def mixture_nll(
             (the training loss: every valid (agent, step) counts once; 0 when none).
     """
     check_shapes(mixture, target, mask)
+    # At least float32 whatever the autocast precision (float64 stays float64).
+    with torch.autocast(mixture.device.type, enabled=False):
+        return _mixture_nll(
+            _at_least_fp32(mixture), _at_least_fp32(target), mask, sigma_min, rho_eps, reduction
+        )
+
+
+def _at_least_fp32(x: Tensor) -> Tensor:
+    return x.to(torch.promote_types(x.dtype, torch.float32))
+
+
+def _mixture_nll(
+    mixture: Tensor,
+    target: Tensor,
+    mask: Tensor | None,
+    sigma_min: float,
+    rho_eps: float,
+    reduction: Reduction,
+) -> Tensor:
     if not sigma_min > 0:
         raise ConfigError(f"sigma_min: expected > 0, got {sigma_min}")
     if not 0 < rho_eps < 1:

@@ -22,5 +22,9 @@ class LaneEncoder(nn.Module):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         """``(N, P, C)`` point features of N centerlines -> ``(N, D)``."""
-        _, (h, _) = self.lstm(points.transpose(0, 1))  # h: (2, N, D / 2), forward then backward
+        if points.is_cuda or not torch.is_autocast_enabled("cpu"):
+            _, (h, _) = self.lstm(points.transpose(0, 1))  # h: (2, N, D / 2), fwd then bwd
+        else:  # oneDNN's CPU LSTM has no bf16 / fp16 kernel under autocast: run it in fp32
+            with torch.autocast("cpu", enabled=False):
+                _, (h, _) = self.lstm(points.float().transpose(0, 1))
         return torch.cat([h[0], h[1]], dim=-1)

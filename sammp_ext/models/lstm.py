@@ -93,17 +93,20 @@ class _Recurrence(torch.autograd.Function):
         return d_gx, d_w_hh, None
 
 
-Recurrence = Literal["fused", "torch"]
-RECURRENCES: tuple[Recurrence, ...] = ("fused", "torch")
+Recurrence = Literal["auto", "fused", "torch"]
+RECURRENCES: tuple[Recurrence, ...] = ("auto", "fused", "torch")
+# What "auto" runs (docs/benchmarks.md, "Model efficiency"): torch's kernel (cuDNN) on a GPU,
+# the fused recurrence on a CPU, where its backward pays in training (torch's took 1.18-1.42x
+# its time) and inference is a tie (torch / fused 0.84-1.07x over two runs).
 
 
 class _LSTMWeights(nn.Module):
     """``nn.LSTM``'s parameters and initialisation; ``bias`` stands for ``b_ih + b_hh``.
 
     ``recurrence`` picks the implementation of the same function: ``"fused"`` (this module's
-    recurrence and hand-written backward) or ``"torch"`` (torch's LSTM kernel and autograd).
-    docs/benchmarks.md measures where each is faster; ``SAMMP.set_recurrence`` sets both
-    LSTMs of a model.
+    recurrence and hand-written backward), ``"torch"`` (torch's LSTM kernel and autograd) or
+    ``"auto"`` (torch's on CUDA tensors, the fused one on a CPU). ``model.lstm`` sets
+    it for both LSTMs of a model (``SAMMP.set_recurrence``); the weights are the same.
     """
 
     gate_scale: torch.Tensor
@@ -111,7 +114,7 @@ class _LSTMWeights(nn.Module):
     def __init__(self, input_size: int, hidden_size: int) -> None:
         super().__init__()
         self.hidden_size = hidden_size
-        self.recurrence: Recurrence = "fused"
+        self.recurrence: Recurrence = "auto"
         self.weight_ih = nn.Parameter(torch.empty(4 * hidden_size, input_size))
         self.weight_hh = nn.Parameter(torch.empty(4 * hidden_size, hidden_size))
         self.bias = nn.Parameter(torch.empty(4 * hidden_size))
@@ -123,7 +126,10 @@ class _LSTMWeights(nn.Module):
         self.register_buffer("gate_scale", scale, persistent=False)
 
     def _run(self, x: torch.Tensor, steps: int) -> torch.Tensor:
-        if self.recurrence == "torch":
+        recurrence = self.recurrence
+        if recurrence == "auto":
+            recurrence = "torch" if x.is_cuda else "fused"
+        if recurrence == "torch":
             seq = x if x.dim() == 3 else x.expand(steps, *x.shape)
             zero = x.new_zeros(1, x.shape[-2], self.hidden_size)
             weights = [self.weight_ih, self.weight_hh, self.bias, torch.zeros_like(self.bias)]
@@ -131,7 +137,9 @@ class _LSTMWeights(nn.Module):
             return hs
         scale = self.gate_scale
         gx = F.linear(x, self.weight_ih * scale[:, None], self.bias * scale)
-        hs = _Recurrence.apply(gx, self.weight_hh * scale[:, None], steps)  # type: ignore[no-untyped-call]
+        # under autocast gx comes in bf16 / fp16: the recurrence runs in that dtype
+        w_hh = (self.weight_hh * scale[:, None]).to(gx.dtype)
+        hs = _Recurrence.apply(gx, w_hh, steps)  # type: ignore[no-untyped-call]
         return cast(torch.Tensor, hs)
 
 

@@ -19,13 +19,12 @@ from typing import cast
 import torch
 from torch import nn
 
-from sammp_ext.data.batch import SceneBatch
 from sammp_ext.mixture import RHO_LIMIT
 from sammp_ext.models.attention import MultiHeadSelfAttention
 from sammp_ext.models.features import point_features
 from sammp_ext.models.frame import ego_heading_rotation, rotate_mixture, rotate_points
 from sammp_ext.models.lstm import LSTM, RepeatedInputLSTM
-from sammp_ext.models.sammp import SAMMP, last_position, last_velocity
+from sammp_ext.models.sammp import SAMMP, SceneForecaster, last_position, last_velocity
 
 
 def torch_lstm(fast: LSTM | RepeatedInputLSTM) -> nn.LSTM:
@@ -82,7 +81,7 @@ class ReferenceAttention(nn.Module):
         return cast(torch.Tensor, self.norm(y) if self.norm is not None else y)
 
 
-class ReferenceSAMMP(nn.Module):
+class ReferenceSAMMP(SceneForecaster):
     """SAMMP's forecast, written plainly, with the weights of ``fast`` (a copy)."""
 
     def __init__(self, fast: SAMMP) -> None:
@@ -103,12 +102,6 @@ class ReferenceSAMMP(nn.Module):
         self.decoder_out = copy.deepcopy(fast.decoder.out)
         self.n_mix, self.means = fast.decoder.n_mix, fast.decoder.means
         self.sigma_min = fast.decoder.sigma_min
-
-    def forward(self, batch: SceneBatch, n_pred: int | None = None) -> torch.Tensor:
-        """``(B, V, T, M, 6)``, as ``SAMMP.forward``."""
-        return self.forecast(
-            batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask, n_pred
-        )
 
     def forecast(
         self,

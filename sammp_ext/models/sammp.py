@@ -8,6 +8,8 @@ See docs/model.md for the choices the paper leaves open.
 
 from __future__ import annotations
 
+import abc
+
 import torch
 from torch import nn
 
@@ -93,7 +95,33 @@ def _check_inputs(
         raise fail("n_pred", "an integer >= 1", repr(n_pred))
 
 
-class SAMMP(nn.Module):
+class SceneForecaster(nn.Module, abc.ABC):
+    """A model of scenes: ``forward(batch)`` forecasts a ``SceneBatch`` through the
+    tensor-level ``forecast`` (``SAMMP``, ``ReferenceSAMMP``)."""
+
+    def forward(self, batch: SceneBatch, n_pred: int | None = None) -> torch.Tensor:
+        """Forecast mixtures of every vehicle of ``batch``: ``(B, V, T, M, 6)`` in the batch's
+        ego-centred frame (``forecast`` with the batch's ``hist`` (B, V, H, 2), ``hist_mask``
+        (B, V, H), ``agent_mask`` (B, V) and, when present, ``lanes`` (B, L, P, 2) and
+        ``lane_mask`` (B, L, P)). ``n_pred`` steps (default: the configured future)."""
+        return self.forecast(
+            batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask, n_pred
+        )
+
+    @abc.abstractmethod
+    def forecast(
+        self,
+        hist: torch.Tensor,
+        hist_mask: torch.Tensor,
+        agent_mask: torch.Tensor,
+        lanes: torch.Tensor | None = None,
+        lane_mask: torch.Tensor | None = None,
+        n_pred: int | None = None,
+    ) -> torch.Tensor:
+        """``(B, V, T, M, 6)`` mixtures from the batch's tensors."""
+
+
+class SAMMP(SceneForecaster):
     """Joint multi-modal forecast of every vehicle of a scene.
 
     Parts: ``encoder``, ``lane_encoder`` (lane variant, else None), ``interactor`` (attention
@@ -130,6 +158,7 @@ class SAMMP(nn.Module):
             layer_norm=config.layer_norm,
         )
         self.predictor = RepeatedInputLSTM(d, d)
+        self.encoder.lstm.recurrence = self.predictor.recurrence = config.lstm
         self.forecast_attention = (
             MultiHeadSelfAttention(
                 d, config.heads, dropout=config.dropout, layer_norm=config.layer_norm
@@ -148,8 +177,9 @@ class SAMMP(nn.Module):
         )
 
     def set_recurrence(self, recurrence: Recurrence) -> SAMMP:
-        """Run the encoder's and the predictor's LSTMs with ``recurrence`` (``"fused"``, the
-        default, or ``"torch"``: the same function, another implementation); returns self."""
+        """Run the encoder's and the predictor's LSTMs with ``recurrence`` (``"auto"``,
+        ``"fused"`` or ``"torch"``: the same function, another implementation, see
+        ``sammp_ext.models.lstm``); ``model.lstm`` sets it at construction. Returns self."""
         if recurrence not in RECURRENCES:
             raise ConfigError(f"recurrence: expected one of {RECURRENCES}, got {recurrence!r}")
         self.encoder.lstm.recurrence = self.predictor.recurrence = recurrence
@@ -174,15 +204,6 @@ class SAMMP(nn.Module):
         )
         encoded = packing.unpack(self.lane_encoder(feats))
         return encoded.view(b, n_lanes, self.feature_size), real
-
-    def forward(self, batch: SceneBatch, n_pred: int | None = None) -> torch.Tensor:
-        """Forecast mixtures of every vehicle of ``batch``: ``(B, V, T, M, 6)`` in the batch's
-        ego-centred frame (``forecast`` with the batch's ``hist`` (B, V, H, 2), ``hist_mask``
-        (B, V, H), ``agent_mask`` (B, V) and, when present, ``lanes`` (B, L, P, 2) and
-        ``lane_mask`` (B, L, P)). ``n_pred`` steps (default: the configured future)."""
-        return self.forecast(
-            batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask, n_pred
-        )
 
     def forecast(
         self,

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from sammp_ext.config import Config, ModelConfig
 from sammp_ext.inference.checkpoint import (
+    IMPLEMENTATION_KEYS,
     Checkpoint,
     CheckpointMismatch,
     check_model_config,
@@ -26,12 +27,13 @@ RESUMABLE_CHANGES = frozenset(
         "train.log_every",
         "train.max_val_batches",
         "train.init",  # the weights come from the checkpoint; the run keeps its own init
+        *IMPLEMENTATION_KEYS,
     }
 )
 # [model] keys a fine-tuned run (train.init) may set apart from the run it starts from: they
 # change neither the parameters' shapes nor what the weights compute. Any other difference
 # (the kind, sizes, heads, layers, input scale) is refused.
-INIT_FREE_MODEL_KEYS = frozenset({"model.dropout", "model.sigma_min"})
+INIT_FREE_MODEL_KEYS = frozenset({"model.dropout", "model.sigma_min", *IMPLEMENTATION_KEYS})
 # Sections that define the experiment a resumed run continues ([data] holds paths only).
 RESUME_SECTIONS = ("model", "train", "scenes", "lanes")
 

@@ -57,6 +57,11 @@ from sammp_ext.training.validation import validation_mnll
 _SEED_DROPOUT, _SEED_LOADER, _SEED_RESUMED_RANK = 1, 2, 3
 
 
+def autocast_dtype(precision: str) -> torch.dtype | None:
+    """The autocast dtype of ``train.precision`` (None: plain float32)."""
+    return {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+
+
 class TrainingDiverged(SammpError):
     """The loss or the gradient norm became NaN or infinite; the last good checkpoint stays."""
 
@@ -259,6 +264,10 @@ class _Run:
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay
         )
+        self.autocast = autocast_dtype(tc.precision)
+        # fp16 gradients underflow without loss scaling; bf16 has fp32's range and needs none.
+        # The scale restarts on resume (it settles within a few steps).
+        self.scaler = torch.amp.GradScaler(ctx.device.type, enabled=tc.precision == "fp16")
         self.steps_per_epoch = global_batch_count(
             n_train, tc.batch_size, ctx.world_size, tc.max_batches_per_epoch
         )
@@ -323,18 +332,25 @@ class _Run:
         before stepping if the loss or the gradient norm is not finite."""
         tc, ctx = self.config.train, self.ctx
         batch = to_device(batch, ctx.device)
-        nll, count = batch_nll(self.net, batch, sigma_min=self.config.model.sigma_min)
+        with torch.autocast(
+            ctx.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None
+        ):
+            nll, count = batch_nll(self.net, batch, sigma_min=self.config.model.sigma_min)
         agents = batch.agent_mask.sum()
         totals = ctx.all_reduce_sum(torch.stack([nll.detach(), count, agents]).double())
         # DDP averages gradients over ranks: scaling by W makes that the union batch's mean.
         scale = (ctx.world_size / totals[1].clamp_min(1.0)).to(nll.dtype)
         self.optimizer.zero_grad(set_to_none=True)
-        (nll * scale).backward()  # type: ignore[no-untyped-call]
+        self.scaler.scale(nll * scale).backward()  # type: ignore[no-untyped-call]
+        self.scaler.unscale_(self.optimizer)  # clip the true gradients
         max_norm = tc.grad_clip if tc.grad_clip > 0 else math.inf
         norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), max_norm)
         nll_sum, n_valid, n_agents, grad_norm = torch.cat([totals, norm.double()[None]]).tolist()
         loss = nll_sum / max(n_valid, 1.0)
-        if not (math.isfinite(loss) and math.isfinite(grad_norm)):
+        # fp16: an overflowing gradient is the scaler's to handle (it skips the step and
+        # lowers the scale); only a non-finite loss is divergence there.
+        overflow_is_handled = self.scaler.is_enabled()
+        if not (math.isfinite(loss) and (math.isfinite(grad_norm) or overflow_is_handled)):
             kept = (
                 "no checkpoint was written yet"
                 if self.saved_step is None
@@ -348,7 +364,8 @@ class _Run:
         lr = learning_rate(tc, self.step, self.epoch, self.steps_per_epoch)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
-        self.optimizer.step()
+        self.scaler.step(self.optimizer)  # a plain optimizer.step() unless fp16
+        self.scaler.update()
         return _StepStats(nll_sum, n_valid, n_agents, grad_norm)
 
     # -- epochs ------------------------------------------------------------------------------
