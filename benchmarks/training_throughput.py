@@ -38,6 +38,10 @@ WORKLOAD = [
     "simulation.seconds=300",
     "simulation.warmup_s=120",
     "simulation.demand_veh_h_lane=1800",
+    # base.toml drives the calibrated US-101 grid; this scenario has one demand, no bottleneck
+    "simulation.demand_levels=[]",
+    "simulation.bottleneck_levels=[]",
+    "simulation.bottleneck_speed_m_s=0",
     "scenes.sample_stride=5",
 ]
 
