@@ -49,14 +49,13 @@ def measure(
     from sammp_ext.models import model_for
     from sammp_ext.training.objective import loss_mask, to_device
     from sammp_ext.training.sampler import TrainBatches, scene_loader
-    from sammp_ext.training.trainer import autocast_dtype
+    from sammp_ext.training.trainer import precision_autocast
 
     config = load_config(REPO / "configs" / "base.toml", [f"model.lanes={str(lanes).lower()}"])
     dataset = SceneDataset(cache, "train", lanes=lanes, lanes_config=config.lanes)
     torch.manual_seed(0)
     model = model_for(config).to(device).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    dtype = autocast_dtype(precision)
     scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
     batches = TrainBatches(len(dataset), batch_size, seed=0, epoch=0, limit=steps + 1)
     loader = scene_loader(dataset, batches, num_workers=workers, device=device)
@@ -73,7 +72,7 @@ def measure(
         elif i > 1:
             waited += now - clock
         batch = to_device(batch, device)
-        with torch.autocast(device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
+        with precision_autocast(precision, device.type):
             mask = loss_mask(batch)
             loss = mixture_nll(model(batch), batch.fut, mask, reduction="sum") / mask.sum()
         optimizer.zero_grad(set_to_none=True)

@@ -47,11 +47,12 @@ class RecordingEntry:
 
     @classmethod
     def from_json(cls, raw: Mapping[str, Any]) -> RecordingEntry:
+        x0, y0 = raw.get("origin", (0.0, 0.0))  # 0 in caches from before it was recorded
         return cls(
             name=str(raw["name"]),
             step=int(raw["step"]),
             index=int(raw.get("index", 0)),
-            origin=(float(raw.get("origin", (0, 0))[0]), float(raw.get("origin", (0, 0))[1])),
+            origin=(float(x0), float(y0)),
             hz=float(raw.get("hz", 10.0)),
             centerlines=int(raw.get("centerlines", 0)),
             details={k: v for k, v in raw.items() if k not in cls._KEYS},

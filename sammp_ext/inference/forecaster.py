@@ -44,7 +44,7 @@ class Forecast:
     """The forecast of V vehicles at one time, in the world frame of the input [m].
 
     ``vehicle_ids`` (V,) int64; ``mixtures`` (V, T, M, 6) float64 in the canonical mixture
-    format (``sammp_ext.models.mixture``); ``trajectories`` the OT trajectories, agent i =
+    format (``sammp_ext.mixture``); ``trajectories`` the OT trajectories, agent i =
     vehicle i; ``ego`` the index of the vehicle the scene was centred on, ``origin`` (2,) its
     current position; ``t0`` the frame of the current time (0 for arrays without one);
     ``rate_hz`` the forecast rate (step k is ``(k + 1) / rate_hz`` s ahead); ``batch`` the

@@ -158,7 +158,7 @@ class SAMMP(SceneForecaster):
             layer_norm=config.layer_norm,
         )
         self.predictor = RepeatedInputLSTM(d, d)
-        self.encoder.lstm.recurrence = self.predictor.recurrence = config.lstm
+        self.set_recurrence(config.lstm)
         self.forecast_attention = (
             MultiHeadSelfAttention(
                 d, config.heads, dropout=config.dropout, layer_norm=config.layer_norm
@@ -219,7 +219,7 @@ class SAMMP(SceneForecaster):
         hist: ``(B, V, H, 2)`` [m], ego-centred, zero-filled where ``hist_mask`` (B, V, H) is
         False; agent_mask: ``(B, V)``, False for padding vehicles; lanes: ``(B, L, P, 2)`` [m]
         with lane_mask ``(B, L, P)`` (the base model ignores them). Returns ``(B, V, T, M, 6)``
-        in the canonical mixture format (``sammp_ext.models.mixture``), in the same frame;
+        in the canonical mixture format (``sammp_ext.mixture``), in the same frame;
         padding vehicles get a fixed placeholder mixture (finite, valid; mask it out).
         With ``frame = "ego_heading"`` the model turns each scene so that its ego (vehicle 0)
         heads along +y (``sammp_ext.models.frame``) and turns the mixture back.

@@ -62,6 +62,12 @@ def autocast_dtype(precision: str) -> torch.dtype | None:
     return {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
 
 
+def precision_autocast(precision: str, device_type: str) -> torch.autocast:
+    """The autocast context of a training forward in ``train.precision`` (off for fp32)."""
+    dtype = autocast_dtype(precision)
+    return torch.autocast(device_type, dtype=dtype or torch.float32, enabled=dtype is not None)
+
+
 class TrainingDiverged(SammpError):
     """The loss or the gradient norm became NaN or infinite; the last good checkpoint stays."""
 
@@ -264,7 +270,6 @@ class _Run:
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay
         )
-        self.autocast = autocast_dtype(tc.precision)
         # fp16 gradients underflow without loss scaling; bf16 has fp32's range and needs none.
         # The scale restarts on resume (it settles within a few steps).
         self.scaler = torch.amp.GradScaler(ctx.device.type, enabled=tc.precision == "fp16")
@@ -332,9 +337,7 @@ class _Run:
         before stepping if the loss or the gradient norm is not finite."""
         tc, ctx = self.config.train, self.ctx
         batch = to_device(batch, ctx.device)
-        with torch.autocast(
-            ctx.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None
-        ):
+        with precision_autocast(tc.precision, ctx.device.type):
             nll, count = batch_nll(self.net, batch, sigma_min=self.config.model.sigma_min)
         agents = batch.agent_mask.sum()
         totals = ctx.all_reduce_sum(torch.stack([nll.detach(), count, agents]).double())
