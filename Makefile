@@ -11,7 +11,7 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt -e '.[sumo,test]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[sumo,test,cluster]'
 	touch $(STAMP)
 
 lint: setup

@@ -275,7 +275,9 @@ def _ablate(args: argparse.Namespace) -> int:
     from sammp_ext.ablation import load_ablation, run_ablation
 
     ablation = load_ablation(args.file, args.overrides)
-    result = run_ablation(ablation, out=args.out, jobs=args.jobs, progress=not args.quiet)
+    result = run_ablation(
+        ablation, out=args.out, jobs=args.jobs, progress=not args.quiet, backend=args.backend
+    )
     print(result.summary())
     return 1 if result.failures else 0
 
@@ -555,7 +557,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("ablate", help="train and evaluate every variant x seed of an ablation")
     p.add_argument("file", type=Path, help="e.g. configs/ablations/heads.toml (docs/ablations.md)")
-    p.add_argument("--jobs", type=COUNT, default=1, help="runs at a time, each in its own process")
+    p.add_argument(
+        "--jobs", type=COUNT, default=1, help="runs at a time (local), CPUs of a local Ray (ray)"
+    )
+    p.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local: processes on this machine; ray: Ray tasks (RAY_ADDRESS: a cluster)",
+    )
     p.add_argument("--out", type=Path, default=None, help="default runs/ablations/NAME")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -390,6 +390,32 @@ def test_jobs_2_equals_jobs_1(ran: AblationResult, tmp_path: Path) -> None:
                 )
 
 
+@pytest.mark.slow
+def test_the_ray_backend_gives_the_local_results(ran: AblationResult, tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray", reason="the cluster extra: pip install 'sammp-ext[cluster]'")
+    one_seed = dataclasses.replace(ran.ablation, seeds=(1,))
+    try:
+        on_ray = run_ablation(one_seed, out=tmp_path, jobs=2, progress=False, backend="ray")
+    finally:
+        ray.shutdown()
+    assert on_ray.trained == 2 and not on_ray.failures
+    assert (tmp_path / "results.csv").is_file() and (tmp_path / "results.md").is_file()
+    serial = [r for r in ran.records if r.seed == 1]
+    for a, b in zip(serial, on_ray.records, strict=True):
+        assert (a.variant, a.seed, a.params, a.steps) == (b.variant, b.seed, b.params, b.steps)
+        for indicator in INDICATORS:
+            np.testing.assert_allclose(
+                a.metrics["ego"][indicator], b.metrics["ego"][indicator], rtol=1e-5, atol=1e-6
+            )
+    again = run_ablation(one_seed, out=tmp_path, progress=False, backend="ray")
+    assert again.trained == 0 and again.skipped == 2  # finished runs are skipped, Ray or not
+
+
+def test_an_unknown_backend_is_a_config_error(ran: AblationResult) -> None:
+    with pytest.raises(ConfigError, match="backend: expected one of local, ray"):
+        run_ablation(ran.ablation, backend="slurm", progress=False)
+
+
 def test_failed_run_is_reported_and_retried(
     ran: AblationResult, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

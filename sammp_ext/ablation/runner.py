@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
@@ -33,6 +34,7 @@ from sammp_ext.config import Config, to_dict
 from sammp_ext.data.manifest import read_manifest
 from sammp_ext.errors import CacheError, ConfigError, SammpError
 from sammp_ext.evaluation import evaluate
+from sammp_ext.inference.device import resolve_device
 from sammp_ext.io import atomic_write_text
 from sammp_ext.training import train
 
@@ -142,9 +144,57 @@ def _threads(n: int) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
-def _execute_all(tasks: Sequence[_Task], jobs: int) -> Iterator[RunRecord | RunFailure]:
-    """Outcomes in completion order: in this process for one job, else in a spawned pool
-    (fork is unsafe once torch has started threads)."""
+BACKENDS = ("local", "ray")
+
+
+def _execute_on_one_thread(task: _Task) -> RunRecord | RunFailure:
+    """``_execute`` in a worker process of its own (a Ray task): one torch thread."""
+    _one_thread()
+    return _execute(task)
+
+
+def _execute_on_ray(tasks: Sequence[_Task], jobs: int) -> Iterator[RunRecord | RunFailure]:
+    """Outcomes in completion order, each run a Ray task asking for one CPU (and one GPU when
+    its ``train.device`` resolves to CUDA here). Joins the cluster at ``RAY_ADDRESS`` when it
+    is set, else starts a local Ray with ``jobs`` CPUs. Run folders are written by the
+    workers: on a cluster, ``--out`` must be on storage that every node sees."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError(
+            "ablate --backend ray needs Ray: pip install 'sammp-ext[cluster]'"
+        ) from exc
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS")
+        ray.init(
+            address=address,
+            num_cpus=None if address else jobs,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
+    remote = ray.remote(_execute_on_one_thread)
+    pending = [
+        remote.options(
+            num_cpus=1,
+            num_gpus=1 if resolve_device(task.config.train.device).type == "cuda" else 0,
+        ).remote(task)
+        for task in tasks
+    ]
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(ready[0])
+
+
+def _execute_all(
+    tasks: Sequence[_Task], jobs: int, backend: str = "local"
+) -> Iterator[RunRecord | RunFailure]:
+    """Outcomes in completion order: on Ray (``backend = "ray"``); locally in this process
+    for one job, else in a spawned pool (fork is unsafe once torch has started threads)."""
+    if not tasks:
+        return
+    if backend == "ray":
+        yield from _execute_on_ray(tasks, jobs)
+        return
     if jobs == 1 or len(tasks) <= 1:
         with _threads(1):
             for task in tasks:
@@ -173,19 +223,28 @@ def _check_cache(ablation: Ablation, cache: str) -> None:
 
 
 def run_ablation(
-    ablation: Ablation, *, out: str | Path | None = None, jobs: int = 1, progress: bool = True
+    ablation: Ablation,
+    *,
+    out: str | Path | None = None,
+    jobs: int = 1,
+    progress: bool = True,
+    backend: str = "local",
 ) -> AblationResult:
     """Train and score every run of ``ablation`` into ``out`` (default
     ``runs/ablations/NAME``), ``jobs`` runs at a time, and write the results there.
+    ``backend``: ``"local"`` (processes on this machine) or ``"ray"`` (Ray tasks on a local
+    Ray or the cluster at ``RAY_ADDRESS``; docs/ablations.md).
 
     A run that fails with a SammpError is reported in ``failures`` (and in results.md), the
     others go on; any other exception stops the ablation. Re-running finishes what is left.
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ConfigError(f"jobs: expected an integer >= 1, got {jobs!r}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
     out = Path(out) if out is not None else ablation.default_out
     if ablation.scenarios:
-        return _run_scenarios(ablation, out, jobs, progress)
+        return _run_scenarios(ablation, out, jobs, progress, backend)
     runs = ablation.runs()
     _check_cache(ablation, runs[0].config.data.cache)  # one cache for all (load_ablation)
     options = asdict(ablation.evaluate)
@@ -211,7 +270,7 @@ def run_ablation(
         disable=not progress,
     )  # fmt: skip
     with bar:
-        for outcome in _execute_all(tasks, jobs):
+        for outcome in _execute_all(tasks, jobs, backend):
             if isinstance(outcome, RunFailure):
                 failures.append(outcome)
             else:
@@ -237,7 +296,9 @@ def run_ablation(
     )
 
 
-def _run_scenarios(ablation: Ablation, out: Path, jobs: int, progress: bool) -> AblationResult:
+def _run_scenarios(
+    ablation: Ablation, out: Path, jobs: int, progress: bool, backend: str
+) -> AblationResult:
     """Each scenario's data (simulated and prepared from its config when ``data.raw`` names
     the raw data, ``build_cache``; else its cache must exist), then its ablation into
     ``out/SCENARIO``, then the overview in ``out``."""
@@ -250,7 +311,9 @@ def _run_scenarios(ablation: Ablation, out: Path, jobs: int, progress: bool) -> 
         if config.data.raw:
             build_cache(config, progress=progress)
         folder = out / part.name.rsplit("/", 1)[-1]
-        results.append(run_ablation(part, out=folder, jobs=jobs, progress=progress))
+        results.append(
+            run_ablation(part, out=folder, jobs=jobs, progress=progress, backend=backend)
+        )
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "ablation.toml", ablation.path.read_text())
     md, png = write_overview(ablation, [(r.ablation, r.out, r.records) for r in results], out)
