@@ -259,6 +259,8 @@ class TrainConfig(_Checked):
     seed: int = 0  # seed of weights, shuffling and dropout
     device: str = "auto"  # auto (cuda when present), cpu, cuda, cuda:1 ...
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"  # autocast of the forward; loss in fp32
+    compile: bool = False  # wrap the training model in torch.compile
+    compile_backend: str = "inductor"  # torch.compile's backend (eager, aot_eager: no compiler)
     out: str = "runs"  # folder of run folders; a run goes to out/NAME
     max_batches_per_epoch: int = 0  # 0 = the whole split; else cap (for quick runs)
     max_val_batches: int = 0  # 0 = the whole validation split

@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import contextlib
 import math
+import shutil
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -66,6 +68,33 @@ def precision_autocast(precision: str, device_type: str) -> torch.autocast:
     """The autocast context of a training forward in ``train.precision`` (off for fp32)."""
     dtype = autocast_dtype(precision)
     return torch.autocast(device_type, dtype=dtype or torch.float32, enabled=dtype is not None)
+
+
+def compiled(model: nn.Module, backend: str, device: torch.device) -> nn.Module:
+    """``torch.compile(model, backend=backend)`` (``train.compile``). An unknown backend is a
+    ConfigError; inductor on a CPU without a C++ compiler falls back to the uncompiled model
+    with a warning that says so (it would fail at the first step otherwise)."""
+    import torch._dynamo
+
+    known = torch._dynamo.list_backends(exclude_tags=())
+    if backend not in known:
+        raise ConfigError(
+            f"train.compile_backend: {backend!r} is not a torch.compile backend here; "
+            f"expected one of {', '.join(sorted(known))}"
+        )
+    if (
+        backend == "inductor"
+        and device.type == "cpu"
+        and not any(shutil.which(cc) for cc in ("g++", "c++", "clang++"))
+    ):
+        warnings.warn(
+            "train.compile: inductor needs a C++ compiler on a CPU and none is on PATH; "
+            "training the uncompiled model (install g++, or set train.compile_backend = "
+            '"aot_eager")',
+            stacklevel=2,
+        )
+        return model
+    return cast(nn.Module, torch.compile(model, backend=backend))
 
 
 class TrainingDiverged(SammpError):
@@ -267,6 +296,8 @@ class _Run:
                 device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None,
                 find_unused_parameters=config.model.lanes,  # scenes without lanes skip a part
             )
+        if tc.compile:
+            self.net = compiled(self.net, tc.compile_backend, ctx.device)
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay
         )
