@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import subprocess
 import sys
 
 import pytest
@@ -37,3 +38,13 @@ def test_the_module_imports_first(name: str) -> None:
         for key in _ours():
             del sys.modules[key]
         sys.modules.update(saved)  # type: ignore[arg-type]
+
+
+def test_the_inference_package_exports_what_it_lists_and_training_stays_light() -> None:
+    code = (
+        "import sys, sammp_ext.training\n"
+        "assert 'numba' not in sys.modules and 'sammp_ext.trajectories' not in sys.modules\n"
+        "import sammp_ext.inference as inf\n"
+        "assert all(getattr(inf, n) for n in inf.__all__)\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
