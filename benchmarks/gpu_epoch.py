@@ -45,9 +45,8 @@ def measure(
     """Scenes/s, agent-samples/s, peak memory [GiB] and data-wait share of ``steps`` steps."""
     from sammp_ext.config import load_config
     from sammp_ext.data.dataset import SceneDataset
-    from sammp_ext.losses import mixture_nll
     from sammp_ext.models import model_for
-    from sammp_ext.training.objective import loss_mask, to_device
+    from sammp_ext.training.objective import batch_nll, to_device
     from sammp_ext.training.sampler import TrainBatches, scene_loader
     from sammp_ext.training.trainer import precision_autocast
 
@@ -73,8 +72,8 @@ def measure(
             waited += now - clock
         batch = to_device(batch, device)
         with precision_autocast(precision, device.type):
-            mask = loss_mask(batch)
-            loss = mixture_nll(model(batch), batch.fut, mask, reduction="sum") / mask.sum()
+            nll, count = batch_nll(model, batch, sigma_min=config.model.sigma_min)
+            loss = nll / count
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
         scaler.unscale_(optimizer)

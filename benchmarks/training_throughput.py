@@ -69,26 +69,24 @@ def _sync(device: torch.device) -> None:
 
 def _bare_loop(config, dataset, steps: int, device: torch.device) -> tuple[int, float]:
     """(agent-samples, seconds) of forward + NLL + backward + Adam on pre-loaded batches."""
-    from sammp_ext.losses import mixture_nll
     from sammp_ext.models import build_model
-    from sammp_ext.training.objective import loss_mask, to_device
+    from sammp_ext.training.objective import batch_nll, to_device
     from sammp_ext.training.rng import seed_all
     from sammp_ext.training.sampler import TrainBatches
 
     tc = config.train
     order = TrainBatches(len(dataset), tc.batch_size, seed=tc.seed, epoch=0, limit=steps)
     batches = [to_device(dataset.__getitems__(idx), device) for idx in order]
-    masks = [loss_mask(b) for b in batches]
     agents = sum(int(b.agent_mask.sum()) for b in batches)
     seed_all(tc.seed)
     model = build_model(config.model, n_pred=config.scenes.future).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     _sync(device)
     start = time.perf_counter()
-    for batch, mask in zip(batches, masks, strict=True):
+    for batch in batches:
         optimizer.zero_grad(set_to_none=True)
-        loss = mixture_nll(model(batch), batch.fut, mask, sigma_min=config.model.sigma_min)
-        loss.backward()
+        nll, count = batch_nll(model, batch, sigma_min=config.model.sigma_min)
+        (nll / count).backward()
         optimizer.step()
     _sync(device)
     return agents, time.perf_counter() - start

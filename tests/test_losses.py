@@ -178,3 +178,30 @@ def test_bad_shapes_raise() -> None:
         mixture_nll(mixture, torch.zeros(2, 3, 2), torch.ones(2, 3))
     with pytest.raises(ValueError, match="sigma_min"):
         mixture_nll(mixture, torch.zeros(2, 3, 2), sigma_min=0.0)
+
+
+def test_log_weights_give_the_nll_of_the_weights_and_stay_exact_for_tiny_weights() -> None:
+    """Training passes log-weights (``log_softmax`` of the logits): the same NLL as the
+    weights, and, where a weight underflows to 0, the true value instead of the clamp's."""
+    g = torch.Generator().manual_seed(3)
+    mixture = torch.zeros(4, 5, 3, 6)
+    mixture[..., :2] = torch.randn(4, 5, 3, 2, generator=g)
+    mixture[..., 2:4] = 0.5 + torch.rand(4, 5, 3, 2, generator=g)
+    mixture[..., 4] = 0.8 * torch.rand(4, 5, 3, generator=g) - 0.4
+    logits = torch.randn(4, 5, 3, generator=g)
+    target = torch.randn(4, 5, 2, generator=g)
+    weights, logs = mixture.clone(), mixture.clone()
+    weights[..., 5], logs[..., 5] = torch.softmax(logits, -1), torch.log_softmax(logits, -1)
+    torch.testing.assert_close(
+        mixture_nll(logs, target, reduction="none", log_weights=True),
+        mixture_nll(weights, target, reduction="none"),
+    )
+    # one component at the target with a weight of exp(-200): 0 in float32, not in logs
+    far = mixture.clone()
+    far[..., 0, :2] = target
+    far[..., 1:, :2] = target[..., None, :] + 100.0
+    far[..., 5] = torch.tensor([-200.0, -1e-30, -1e-30])
+    nll = mixture_nll(far, target, reduction="none", log_weights=True)
+    sx, sy, rho = far[..., 0, 2], far[..., 0, 3], far[..., 0, 4]
+    expected = 200.0 + torch.log(2 * math.pi * sx * sy * torch.sqrt(1 - rho**2))
+    torch.testing.assert_close(nll, expected, rtol=1e-5, atol=1e-4)

@@ -105,3 +105,14 @@ def test_one_set_of_weights_serves_every_lstm_choice() -> None:
         other.load_state_dict(fused.state_dict())
         assert other.encoder.lstm.recurrence == choice
         torch.testing.assert_close(other.forecast(**batch), out, atol=2e-5, rtol=0)
+
+
+@pytest.mark.parametrize("config", [SMALL, LANES], ids=["base", "lanes"])
+def test_log_weights_are_the_log_of_the_weights(config: ModelConfig) -> None:
+    model = _model(config, seed=9)
+    batch = _batch(4, b=2, v=5)
+    plain, logs = model.forecast(**batch), model.forecast(**batch, log_weights=True)
+    torch.testing.assert_close(logs[..., :5], plain[..., :5], rtol=0, atol=0)
+    torch.testing.assert_close(logs[..., 5].exp(), plain[..., 5], rtol=1e-6, atol=1e-7)
+    reference = ReferenceSAMMP(model).forecast(**batch, log_weights=True)
+    torch.testing.assert_close(reference[..., 5], logs[..., 5], atol=2e-5, rtol=1e-5)

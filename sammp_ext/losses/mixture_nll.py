@@ -33,6 +33,7 @@ def mixture_nll(
     sigma_min: float = 0.1,
     rho_eps: float = 1e-6,
     reduction: Reduction = "mean",
+    log_weights: bool = False,
 ) -> Tensor:
     """Negative log-likelihood of ``target`` under a Gaussian mixture, per (entry, step).
 
@@ -49,12 +50,21 @@ def mixture_nll(
         reduction: ``"none"`` gives ``(..., T)`` with 0 at masked entries; ``"sum"`` the
             sum over valid entries; ``"mean"`` that sum over the number of valid entries
             (the training loss: every valid (agent, step) counts once; 0 when none).
+        log_weights: the last field holds log-weights (``log_softmax`` of the decoder's
+            logits: what training passes, exact for tiny weights); else weights, whose log
+            is taken with a clamp at the dtype's smallest normal number.
     """
     check_shapes(mixture, target, mask)
     # At least float32 whatever the autocast precision (float64 stays float64).
     with torch.autocast(mixture.device.type, enabled=False):
         return _mixture_nll(
-            _at_least_fp32(mixture), _at_least_fp32(target), mask, sigma_min, rho_eps, reduction
+            _at_least_fp32(mixture),
+            _at_least_fp32(target),
+            mask,
+            sigma_min,
+            rho_eps,
+            reduction,
+            log_weights,
         )
 
 
@@ -69,6 +79,7 @@ def _mixture_nll(
     sigma_min: float,
     rho_eps: float,
     reduction: Reduction,
+    log_weights: bool,
 ) -> Tensor:
     if not sigma_min > 0:
         raise ConfigError(f"sigma_min: expected > 0, got {sigma_min}")
@@ -89,7 +100,7 @@ def _mixture_nll(
     quad = (zx - rho * zy).square() / one_minus_rho2 + zy.square()
     nll_m = 0.5 * quad + LOG_2PI + torch.log(sx) + torch.log(sy) + 0.5 * torch.log(one_minus_rho2)
     weight = parts.weight
-    log_w = torch.log(weight.clamp_min(torch.finfo(weight.dtype).tiny))
+    log_w = weight if log_weights else torch.log(weight.clamp_min(torch.finfo(weight.dtype).tiny))
     nll = -torch.logsumexp(log_w - nll_m, dim=-1)  # (..., T)
     if mask is not None:
         nll = torch.where(mask, nll, torch.zeros_like(nll))

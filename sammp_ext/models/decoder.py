@@ -29,7 +29,8 @@ class MixtureDecoder(nn.Module):
       position alone train far worse (docs/model.md).
 
     The rest is per step: ``sigma = max(scale_m * exp(o34 / 2), sigma_min)``, ``rho =
-    RHO_LIMIT * tanh(o5)``, ``weight = softmax_m(o6)``.
+    RHO_LIMIT * tanh(o5)``, ``weight = softmax_m(o6)`` (``log_softmax_m(o6)`` with
+    ``log_weights``, the training loss's input).
     """
 
     def __init__(
@@ -61,10 +62,17 @@ class MixtureDecoder(nn.Module):
         self.out = nn.Linear(hidden, N_PARAMS * n_mix)
 
     def forward(
-        self, x: torch.Tensor, origin: torch.Tensor, velocity: torch.Tensor | None = None
+        self,
+        x: torch.Tensor,
+        origin: torch.Tensor,
+        velocity: torch.Tensor | None = None,
+        *,
+        log_weights: bool = False,
     ) -> torch.Tensor:
         """``(T, ..., D)`` time-major features; ``origin`` and ``velocity`` (per step, None = 0)
-        broadcastable to ``(..., 2)`` [m] -> ``(T, ..., M, 6)`` [m]."""
+        broadcastable to ``(..., 2)`` [m] -> ``(T, ..., M, 6)`` [m]. ``log_weights``: the
+        last field holds ``log_softmax`` of the weight logits instead of their ``softmax``
+        (the training loss reads it so; the canonical format holds probabilities)."""
         o = self.out(self.hidden(x)).unflatten(-1, (self.n_mix, N_PARAMS))
         offset = o[..., MEAN] if self.means == "direct" else torch.cumsum(o[..., MEAN], dim=0)
         prior = origin.unsqueeze(-2)
@@ -74,5 +82,6 @@ class MixtureDecoder(nn.Module):
         mean = prior + offset * self.scale_m
         sigma = (torch.exp(0.5 * o[..., SIGMA]) * self.scale_m).clamp_min(self.sigma_min)
         rho = torch.tanh(o[..., RHO : RHO + 1]) * RHO_LIMIT
-        weight = torch.softmax(o[..., WEIGHT : WEIGHT + 1], dim=-2)
+        logits = o[..., WEIGHT : WEIGHT + 1]
+        weight = torch.log_softmax(logits, -2) if log_weights else torch.softmax(logits, -2)
         return torch.cat([mean, sigma, rho, weight], dim=-1)

@@ -111,6 +111,8 @@ class ReferenceSAMMP(SceneForecaster):
         lanes: torch.Tensor | None = None,
         lane_mask: torch.Tensor | None = None,
         n_pred: int | None = None,
+        *,
+        log_weights: bool = False,
     ) -> torch.Tensor:
         """hist (B, V, H, 2) [m], hist_mask (B, V, H), agent_mask (B, V); lanes (B, L, P, 2),
         lane_mask (B, L, P) -> ``(B, V, T, M, 6)``, as ``SAMMP.forecast``."""
@@ -156,11 +158,12 @@ class ReferenceSAMMP(SceneForecaster):
             seq = torch.stack([self.forecast_attention(s, agent_mask) for s in seq])
 
         origin = last_position(hist, valid)  # (B, V, 2)
-        mixture = self._mixture(seq, origin, last_velocity(hist, valid))
+        mixture = self._mixture(seq, origin, last_velocity(hist, valid), log_weights)
         placeholder = self._mixture(
             torch.zeros_like(seq[:, :1, :1]),
             torch.zeros_like(origin[:1, :1]),
             torch.zeros_like(origin[:1, :1]),
+            log_weights,
         )
         mixture = torch.where(agent_mask[:, :, None, None, None], mixture, placeholder)
         if rotation is not None:
@@ -168,10 +171,11 @@ class ReferenceSAMMP(SceneForecaster):
         return mixture
 
     def _mixture(
-        self, seq: torch.Tensor, origin: torch.Tensor, velocity: torch.Tensor
+        self, seq: torch.Tensor, origin: torch.Tensor, velocity: torch.Tensor, log_weights: bool
     ) -> torch.Tensor:
         """Predictor states (T, B, V, D), last positions and velocities (B, V, 2) -> the
-        mixture (B, V, T, M, 6): ``[mu_x, mu_y, sigma_x, sigma_y, rho, weight]``."""
+        mixture (B, V, T, M, 6): ``[mu_x, mu_y, sigma_x, sigma_y, rho, weight]`` (the log of
+        the weight with ``log_weights``)."""
         t = seq.shape[0]
         o = self.decoder_out(self.decoder_hidden(seq)).unflatten(-1, (self.n_mix, 6))
         o = o.permute(1, 2, 0, 3, 4)  # (B, V, T, M, 6)
@@ -183,5 +187,6 @@ class ReferenceSAMMP(SceneForecaster):
             mean = cv_path + self.scale_m * o[..., 0:2]
         sigma = (self.scale_m * torch.exp(o[..., 2:4] / 2)).clamp_min(self.sigma_min)
         rho = RHO_LIMIT * torch.tanh(o[..., 4:5])
-        weight = torch.softmax(o[..., 5:6], dim=-2)  # over the M components
+        logits = o[..., 5:6]  # softmax over the M components
+        weight = torch.log_softmax(logits, dim=-2) if log_weights else torch.softmax(logits, -2)
         return torch.cat([mean, sigma, rho, weight], dim=-1)

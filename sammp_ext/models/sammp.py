@@ -99,13 +99,22 @@ class SceneForecaster(nn.Module, abc.ABC):
     """A model of scenes: ``forward(batch)`` forecasts a ``SceneBatch`` through the
     tensor-level ``forecast`` (``SAMMP``, ``ReferenceSAMMP``)."""
 
-    def forward(self, batch: SceneBatch, n_pred: int | None = None) -> torch.Tensor:
+    def forward(
+        self, batch: SceneBatch, n_pred: int | None = None, *, log_weights: bool = False
+    ) -> torch.Tensor:
         """Forecast mixtures of every vehicle of ``batch``: ``(B, V, T, M, 6)`` in the batch's
         ego-centred frame (``forecast`` with the batch's ``hist`` (B, V, H, 2), ``hist_mask``
         (B, V, H), ``agent_mask`` (B, V) and, when present, ``lanes`` (B, L, P, 2) and
-        ``lane_mask`` (B, L, P)). ``n_pred`` steps (default: the configured future)."""
+        ``lane_mask`` (B, L, P)). ``n_pred`` steps (default: the configured future);
+        ``log_weights``: log-weights in the last field (the training loss's input)."""
         return self.forecast(
-            batch.hist, batch.hist_mask, batch.agent_mask, batch.lanes, batch.lane_mask, n_pred
+            batch.hist,
+            batch.hist_mask,
+            batch.agent_mask,
+            batch.lanes,
+            batch.lane_mask,
+            n_pred,
+            log_weights=log_weights,
         )
 
     @abc.abstractmethod
@@ -117,6 +126,8 @@ class SceneForecaster(nn.Module, abc.ABC):
         lanes: torch.Tensor | None = None,
         lane_mask: torch.Tensor | None = None,
         n_pred: int | None = None,
+        *,
+        log_weights: bool = False,
     ) -> torch.Tensor:
         """``(B, V, T, M, 6)`` mixtures from the batch's tensors."""
 
@@ -213,6 +224,8 @@ class SAMMP(SceneForecaster):
         lanes: torch.Tensor | None = None,
         lane_mask: torch.Tensor | None = None,
         n_pred: int | None = None,
+        *,
+        log_weights: bool = False,
     ) -> torch.Tensor:
         """The tensor-level forward (``forward`` unpacks a ``SceneBatch`` into it).
 
@@ -255,8 +268,10 @@ class SAMMP(SceneForecaster):
             full = vehicles.unpack(seq, dim=1).view(n, b, v, d)
             seq = vehicles.pack(self.forecast_attention(full, agent_mask).view(n, b * v, d), 1)
         packed_velocity = None if velocity is None else vehicles.pack(velocity)
-        mixture = self.decoder(seq, vehicles.pack(origin), packed_velocity)  # (T, N_real, M, 6)
-        placeholder = self.decoder(seq.new_zeros(n, 1, d), origin.new_zeros(1, 2))  # (T, 1, M, 6)
+        mixture = self.decoder(seq, vehicles.pack(origin), packed_velocity, log_weights=log_weights)
+        placeholder = self.decoder(  # (T, 1, M, 6)
+            seq.new_zeros(n, 1, d), origin.new_zeros(1, 2), log_weights=log_weights
+        )
         mixture = vehicles.unpack(mixture, dim=1, fill=placeholder)
         mixture = mixture.view(n, b, v, *mixture.shape[-2:]).permute(1, 2, 0, 3, 4)
         if rotation is not None:

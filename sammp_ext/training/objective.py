@@ -27,6 +27,8 @@ def batch_nll(model: nn.Module, batch: SceneBatch, *, sigma_min: float) -> tuple
     """Sum of the mixture NLL over the valid future steps of all real vehicles, and their
     count: two scalars (the sum carries the gradient)."""
     mask = loss_mask(batch)
-    mixture = model(batch)
-    nll = mixture_nll(mixture, batch.fut, mask, sigma_min=sigma_min, reduction="sum")
+    mixture = model(batch, log_weights=True)  # the weights' logits kept: log_softmax, no clamp
+    nll = mixture_nll(
+        mixture, batch.fut, mask, sigma_min=sigma_min, reduction="sum", log_weights=True
+    )
     return nll, mask.sum()
