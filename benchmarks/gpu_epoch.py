@@ -23,11 +23,15 @@ import resource
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from training_throughput import REPO, _workload  # the shared SUMO workload
+
+if TYPE_CHECKING:
+    from sammp_ext.training.sampler import LoaderSettings
 
 NGSIM_TRAIN_SCENES = 5_900_000
 
@@ -40,7 +44,7 @@ def _peak_memory_gib(device: torch.device) -> float:
 
 def measure(
     cache: Path, lanes: bool, batch_size: int, precision: str, steps: int, device: torch.device,
-    workers: int,
+    settings: LoaderSettings,
 ) -> dict[str, float]:  # fmt: skip
     """Scenes/s, agent-samples/s, peak memory [GiB] and data-wait share of ``steps`` steps."""
     from sammp_ext.config import load_config
@@ -57,7 +61,7 @@ def measure(
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
     batches = TrainBatches(len(dataset), batch_size, seed=0, epoch=0, limit=steps + 1)
-    loader = scene_loader(dataset, batches, num_workers=workers, device=device)
+    loader = scene_loader(dataset, batches, settings=settings)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     scenes = agents = 0
@@ -97,7 +101,9 @@ def measure(
 
 
 def main(argv: list[str] | None = None) -> None:
+    from sammp_ext.config import TrainConfig
     from sammp_ext.inference import resolve_device
+    from sammp_ext.training.sampler import loader_settings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, help="a scene cache (default: the SUMO workload)")
@@ -107,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--models", default="base,lane")
     ap.add_argument("--steps", type=int, default=20)
-    ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--workers", default="auto", help="loader processes (auto: as train does)")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
     ap.add_argument("--epoch-scenes", type=int, default=NGSIM_TRAIN_SCENES)
     ap.add_argument("--quick", action="store_true", help="3 steps, batch 32: a CPU smoke run")
@@ -116,11 +122,13 @@ def main(argv: list[str] | None = None) -> None:
         args.steps, args.batch_sizes = 3, "32"
     torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
+    workers = args.workers if args.workers == "auto" else int(args.workers)
+    settings = loader_settings(TrainConfig(num_workers=workers), device)
     cache = args.data or _workload(REPO / "configs" / "base.toml", args.work)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
     print(f"Command: {' '.join(['.venv/bin/python', *sys.argv])}")
     print(
-        f"Device: {name} ({device}), {args.threads} CPU thread(s), {args.workers} loader "
+        f"Device: {name} ({device}), {args.threads} CPU thread(s), {settings.workers} loader "
         f"worker(s), {args.steps} timed steps after one warm-up; torch {torch.__version__}\n"
     )
     print(
@@ -131,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
         for batch_size in (int(b) for b in args.batch_sizes.split(",")):
             for precision in args.precisions.split(","):
                 r = measure(
-                    cache, model == "lane", batch_size, precision, args.steps, device, args.workers
+                    cache, model == "lane", batch_size, precision, args.steps, device, settings
                 )
                 hours = args.epoch_scenes / r["scenes_per_s"] / 3600
                 print(

@@ -100,7 +100,8 @@ RULES: dict[str, dict[str, Rule]] = {
         "epochs": NON_NEGATIVE, "batch_size": COUNT, "lr": NON_NEGATIVE, "lr_decay": POSITIVE,
         "warmup_steps": NON_NEGATIVE, "weight_decay": NON_NEGATIVE, "seed": NON_NEGATIVE,
         "max_batches_per_epoch": NON_NEGATIVE, "max_val_batches": NON_NEGATIVE,
-        "num_workers": NON_NEGATIVE, "threads": NON_NEGATIVE, "log_every": COUNT,
+        "num_workers": NON_NEGATIVE, "prefetch_factor": COUNT, "threads": NON_NEGATIVE,
+        "log_every": COUNT,
     },
     "evaluation": {},
 }  # fmt: skip
@@ -214,7 +215,8 @@ class ModelConfig(_Checked):
     feature_size: int = 128  # encoder, attention and predictor width
     heads: int = 8  # attention heads (the paper implies at least 8)
     n_mix: int = 6  # mixture components per vehicle and step
-    sigma_min: float = 0.1  # standard deviations are clipped at this minimum [m]
+    sigma_min: float = 0.1  # the standard deviations' floor [m]
+    sigma_floor: Literal["clamp", "soft"] = "clamp"  # max(sigma, sigma_min), or sigma_min + sigma
     second_attention: bool = True  # the attention layer at every forecast step
     decoder_hidden: int = 128  # width of the decoder's two hidden layers
     dropout: float = 0.0  # dropout in attention and decoder
@@ -264,7 +266,8 @@ class TrainConfig(_Checked):
     out: str = "runs"  # folder of run folders; a run goes to out/NAME
     max_batches_per_epoch: int = 0  # 0 = the whole split; else cap (for quick runs)
     max_val_batches: int = 0  # 0 = the whole validation split
-    num_workers: int = 0  # DataLoader worker processes
+    num_workers: int | Literal["auto"] = "auto"  # loader processes; auto: 0 on CPU, up to 4 on CUDA
+    prefetch_factor: int = 4  # batches each loader process keeps ready (with num_workers > 0)
     threads: int = 0  # CPU threads per process for torch (0 = torch's default)
     log_every: int = 50  # steps between metrics.jsonl lines
     init: str = ""  # fine-tune: start from this run folder (best.pt, else last.pt) or checkpoint
@@ -328,6 +331,13 @@ def _check_value(value: Any, tp: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
     expected = _type_name(tp)
     bad = ConfigError(f"{where}: expected {expected}, got {value!r} ({type(value).__name__})")
+    if isinstance(tp, types.UnionType) or origin is typing.Union:
+        for member in typing.get_args(tp):
+            try:
+                return _check_value(value, member, where)
+            except ConfigError:
+                continue
+        raise bad
     if origin is Literal:
         if value not in typing.get_args(tp):
             raise bad

@@ -8,6 +8,7 @@ import dataclasses
 import math
 import subprocess
 import sys
+import typing
 from pathlib import Path
 
 import pytest
@@ -33,7 +34,8 @@ def test_a_value_outside_the_rule_is_refused_and_the_default_is_inside(section, 
     field = {f.name: f for f in dataclasses.fields(cls)}[key]
     default = field.default
     is_tuple = isinstance(default, tuple)
-    integer = isinstance(default, int) and not isinstance(default, bool)
+    hint = typing.get_type_hints(cls)[key]
+    integer = hint is int or int in typing.get_args(hint)  # e.g. int | Literal["auto"]
     bad = _outside(rule, integer)
     value = [bad] if is_tuple else (int(bad) if integer else bad)
     data = ["data.source=sumo"] if section != "data" else []
@@ -42,7 +44,8 @@ def test_a_value_outside_the_rule_is_refused_and_the_default_is_inside(section, 
     message = str(info.value)
     assert f"{section}.{key}" in message and rule.text in message
     for v in default if is_tuple else (default,):
-        assert rule.holds(v), f"the default of {section}.{key} breaks its own rule"
+        if not isinstance(v, str):  # a named default ("auto") has no range
+            assert rule.holds(v), f"the default of {section}.{key} breaks its own rule"
 
 
 def test_infinite_floats_are_refused_even_without_a_rule() -> None:

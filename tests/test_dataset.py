@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import pickle
 import shutil
 from pathlib import Path
 
@@ -138,6 +140,37 @@ def test_dataloader_batches_through_getitems(cache: Path) -> None:
     assert isinstance(first, SceneBatch) and len(first) == 16
     for name in ("hist", "hist_mask", "fut", "fut_mask", "agent_mask", "vehicle_id", "origin"):
         assert torch.equal(getattr(first, name), getattr(direct, name)), name
+
+
+@pytest.mark.parametrize("lanes", [True, False])
+def test_a_batch_crosses_processes_as_one_buffer_and_arrives_unchanged(
+    cache: Path, lanes: bool
+) -> None:
+    ds = SceneDataset(cache, "train", lanes=lanes)
+    batch = ds.__getitems__([5, 1, 9, 2, 30])
+    batch.fut[0, 0, 0] = torch.tensor([1e-30, -3.5])  # values no cast would keep
+    batch.origin[1] = torch.tensor([4.5e6 + 0.123456789, -1e-300], dtype=torch.float64)
+    arrived = pickle.loads(pickle.dumps(batch))
+    for f in dataclasses.fields(SceneBatch):
+        sent, got = getattr(batch, f.name), getattr(arrived, f.name)
+        if sent is None:
+            assert got is None, f.name
+            continue
+        assert got.dtype == sent.dtype and got.shape == sent.shape, f.name
+        assert torch.equal(got, sent), f.name
+    # one storage behind every field: a worker shares one block of memory per batch
+    storages = {
+        getattr(arrived, f.name).untyped_storage().data_ptr()
+        for f in dataclasses.fields(SceneBatch)
+        if getattr(arrived, f.name) is not None
+    }
+    assert len(storages) == 1
+    # and through a real worker process
+    loader = DataLoader(
+        ds, batch_sampler=[[5, 1, 9, 2, 30]], collate_fn=collate_scenes, num_workers=1
+    )
+    (from_worker,) = list(loader)
+    assert torch.equal(from_worker.hist, ds.__getitems__([5, 1, 9, 2, 30]).hist)
 
 
 def test_collate_of_single_scenes_equals_the_batch(cache: Path) -> None:

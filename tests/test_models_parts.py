@@ -170,8 +170,9 @@ def test_attention_rejects_heads_that_do_not_divide_the_width() -> None:
         MultiHeadSelfAttention(10, 4)
 
 
-def test_decoder_applies_the_papers_activations_in_metres() -> None:
-    dec = MixtureDecoder(8, 16, 3, sigma_min=0.1, scale_m=10.0)
+@pytest.mark.parametrize("floor", ["clamp", "soft"])
+def test_decoder_applies_the_papers_activations_in_metres(floor: str) -> None:
+    dec = MixtureDecoder(8, 16, 3, sigma_min=0.1, scale_m=10.0, sigma_floor=floor)  # type: ignore[arg-type]
     x, origin = torch.randn(4, 5, 8), torch.randn(5, 2) * 30  # (T, N, D), (N, 2)
     o = dec.out(dec.hidden(x)).view(4, 5, 3, 6).double()
     mix = unpack(dec(x, origin).double())
@@ -180,8 +181,12 @@ def test_decoder_applies_the_papers_activations_in_metres() -> None:
     for t in range(4):
         position = position + 10 * o[t, ..., 0:2]
         torch.testing.assert_close(mix.mean[t], position, atol=1e-5, rtol=1e-6)
-    expected_sigma = torch.maximum(10 * torch.exp(o[..., 2:4] / 2), torch.tensor(0.1).double())
-    torch.testing.assert_close(mix.sigma, expected_sigma)
+    sigma = 10 * torch.exp(o[..., 2:4] / 2)
+    if floor == "clamp":
+        expected_sigma = torch.maximum(sigma, torch.tensor(0.1).double())
+    else:  # the floor added: sigma_min + scale exp(o / 2), above it everywhere
+        expected_sigma = 0.1 + sigma
+    torch.testing.assert_close(mix.sigma, expected_sigma, rtol=1e-6, atol=1e-6)  # float32 sums
     torch.testing.assert_close(mix.rho, RHO_LIMIT * torch.tanh(o[..., 4]))
     w = torch.exp(o[..., 5])
     torch.testing.assert_close(mix.weight, w / w.sum(-1, keepdim=True))

@@ -23,6 +23,7 @@ CONFIGS = {
     "lanes, layer norm": dataclasses.replace(LANES, layer_norm=True),
     "no second attention": dataclasses.replace(SMALL, second_attention=False),
     "direct means": dataclasses.replace(LANES, means="direct"),
+    "soft sigma floor": dataclasses.replace(SMALL, sigma_floor="soft"),
 }
 
 

@@ -257,6 +257,35 @@ def test_resume_from_an_epoch_end_with_more_epochs_equals_one_longer_run(cache: 
     _assert_same_weights(_weights(tmp_path / "a/last.pt"), _weights(tmp_path / "b/last.pt"))
 
 
+@pytest.mark.slow
+def test_loader_workers_persist_across_epochs_and_change_no_weight(
+    cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    # Two workers serve all three epochs' batches and two more all validations' (one loader
+    # each, kept alive); the batches, hence the weights and the log, are the main process's.
+    config = _config("train.epochs=3", "train.max_batches_per_epoch=3", "train.num_workers=0")
+    with_workers = config.replace(**{"train.num_workers": 2, "train.prefetch_factor": 2})
+    train(config, data=cache, out=tmp_path / "main", progress=False)
+    readers = tmp_path / "readers"
+    readers.mkdir()
+    gather = SceneDataset.__getitems__
+
+    def gather_noting_the_process(self: SceneDataset, indices: list[int]):
+        (readers / str(os.getpid())).touch()
+        return gather(self, indices)
+
+    monkeypatch.setattr(SceneDataset, "__getitems__", gather_noting_the_process)
+    train(with_workers, data=cache, out=tmp_path / "workers", progress=False)
+    pids = {int(p.name) for p in readers.iterdir()}
+    assert len(pids) == 4 and os.getpid() not in pids  # 2 training + 2 validation workers
+    _assert_same_weights(
+        _weights(tmp_path / "main/last.pt"), _weights(tmp_path / "workers/last.pt")
+    )
+    logs = [read_metrics(tmp_path / run / "metrics.jsonl") for run in ("main", "workers")]
+    assert _comparable(logs[0]) == _comparable(logs[1])
+    assert [r["val_mnll"] for r in logs[1] if r["kind"] == "epoch"].count(None) == 0
+
+
 def test_non_finite_loss_raises_and_keeps_the_last_good_checkpoint(
     cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from sammp_ext.config import load_config
+from sammp_ext.config import TrainConfig, load_config
 from sammp_ext.errors import ConfigError
 from sammp_ext.inference import checkpoint as ckpt_module
 from sammp_ext.inference.checkpoint import (
@@ -24,13 +24,16 @@ from sammp_ext.inference.checkpoint import (
 )
 from sammp_ext.inference.device import resolve_device
 from sammp_ext.metrics_log import MetricsLog, read_metrics
+from sammp_ext.training import sampler as sampler_module
 from sammp_ext.training.rng import capture_rng, restore_rng
 from sammp_ext.training.sampler import (
+    LoaderSettings,
     TrainBatches,
     ValBatches,
     derive_seed,
     epoch_permutation,
     global_batch_count,
+    loader_settings,
 )
 from sammp_ext.training.schedule import learning_rate
 
@@ -69,6 +72,48 @@ def test_resumed_epoch_skips_the_batches_already_done() -> None:
     assert len(later) == len(full) - 3 and list(later) == full[3:]
     capped = TrainBatches(40, 6, seed=0, epoch=5, limit=4, start=1)
     assert (capped.total, len(capped)) == (4, 3)
+
+
+def test_one_sampler_deals_every_epoch_as_a_new_one_would() -> None:
+    # the persistent loader keeps one sampler: set_epoch must equal a fresh sampler
+    reused = TrainBatches(40, 6, seed=3, epoch=0, rank=1, world_size=2, limit=5)
+    first = list(reused)
+    for epoch, start in ((1, 0), (2, 2), (0, 0)):
+        reused.set_epoch(epoch, start)
+        fresh = TrainBatches(40, 6, seed=3, epoch=epoch, rank=1, world_size=2, limit=5, start=start)
+        assert len(reused) == len(fresh) and list(reused) == list(fresh)
+    assert list(reused) == first
+    assert list(TrainBatches(40, 6, seed=3, epoch=1, limit=5)) != list(
+        TrainBatches(40, 6, seed=3, epoch=2, limit=5)
+    )
+
+
+def test_loader_workers_auto_none_on_cpu_a_few_per_process_on_cuda(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    auto = TrainConfig()
+    assert auto.num_workers == "auto"
+    cpu, cuda = torch.device("cpu"), torch.device("cuda:0")
+    assert loader_settings(auto, cpu) == LoaderSettings(0, auto.prefetch_factor, pin_memory=False)
+    for cores, processes, expected in ((16, 1, 4), (16, 4, 3), (16, 8, 1), (2, 1, 1), (1, 1, 1)):
+        monkeypatch.setattr(sampler_module, "usable_cores", lambda cores=cores: cores)
+        got = loader_settings(auto, cuda, processes=processes)
+        assert (got.workers, got.pin_memory) == (expected, True), (cores, processes)
+    fixed = TrainConfig(num_workers=3, prefetch_factor=2)
+    assert loader_settings(fixed, cpu) == LoaderSettings(3, 2, pin_memory=False)
+
+
+def test_num_workers_is_a_count_or_auto() -> None:
+    assert load_config(None, ["train.num_workers=2"]).train.num_workers == 2
+    assert load_config(None, ["train.num_workers=auto"]).train.num_workers == "auto"
+    with pytest.raises(
+        ConfigError, match=r"train.num_workers: expected an integer or one of 'auto'"
+    ):
+        load_config(None, ["train.num_workers=many"])
+    with pytest.raises(ConfigError, match="train.num_workers"):
+        load_config(None, ["train.num_workers=-1"])
+    with pytest.raises(ConfigError, match="train.prefetch_factor"):
+        load_config(None, ["train.prefetch_factor=0"])
 
 
 def test_last_batch_too_small_for_every_rank_is_dropped() -> None:

@@ -6,6 +6,7 @@ dataset and the ``Forecaster``) and ``one_scene_batch`` (a scene from world posi
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -59,6 +60,44 @@ class SceneBatch:
 
     def __len__(self) -> int:
         return int(self.hist.shape[0])
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as one byte buffer holding every field: a loader worker hands the training
+        process one block of shared memory per batch instead of one per tensor (11), which
+        made the worker path 4-5x slower than reading in the main process
+        (docs/benchmarks.md, "Loader with workers")."""
+        return (_unpack_batch, _pack_batch(self))
+
+
+_ALIGN = 64  # bytes: every field starts aligned for any dtype's view
+_Layout = list[tuple[str, torch.dtype, tuple[int, ...], int]]
+
+
+def _pack_batch(batch: SceneBatch) -> tuple[torch.Tensor, _Layout]:
+    """``(buffer, layout)``: the fields' bytes in one uint8 tensor on the batch's device and,
+    per field that is not None, ``(name, dtype, shape, byte offset)``."""
+    tensors = {
+        f.name: t for f in dataclasses.fields(batch) if (t := getattr(batch, f.name)) is not None
+    }
+    layout: _Layout = []
+    offset = 0
+    for name, t in tensors.items():
+        layout.append((name, t.dtype, tuple(t.shape), offset))
+        offset += -(-t.numel() * t.element_size() // _ALIGN) * _ALIGN
+    buffer = torch.empty(offset, dtype=torch.uint8, device=batch.hist.device)
+    for name, _, _, start in layout:
+        raw = tensors[name].contiguous().view(-1).view(torch.uint8)
+        buffer[start : start + raw.numel()] = raw
+    return buffer, layout
+
+
+def _unpack_batch(buffer: torch.Tensor, layout: _Layout) -> SceneBatch:
+    """The batch ``_pack_batch`` packed: its fields are views into ``buffer`` (no copy)."""
+    values: dict[str, Any] = {}
+    for name, dtype, shape, start in layout:
+        size = math.prod(shape) * dtype.itemsize
+        values[name] = buffer[start : start + size].view(dtype).view(shape)
+    return SceneBatch(**values)
 
 
 def _pad_cat(tensors: Sequence[torch.Tensor], dims: Sequence[int]) -> torch.Tensor:

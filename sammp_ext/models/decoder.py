@@ -10,6 +10,7 @@ from torch import nn
 from sammp_ext.models.mixture import MEAN, N_PARAMS, RHO, RHO_LIMIT, SIGMA, WEIGHT
 
 MeanMode = Literal["cumsum", "direct"]
+SigmaFloor = Literal["clamp", "soft"]
 
 
 class MixtureDecoder(nn.Module):
@@ -42,11 +43,15 @@ class MixtureDecoder(nn.Module):
         sigma_min: float,
         scale_m: float,
         means: MeanMode = "cumsum",
+        sigma_floor: SigmaFloor = "clamp",
         dropout: float = 0.0,
     ) -> None:
         super().__init__()
         if means not in ("cumsum", "direct"):
             raise ValueError(f"means: expected 'cumsum' or 'direct', got {means!r}")
+        if sigma_floor not in ("soft", "clamp"):
+            raise ValueError(f"sigma_floor: expected 'soft' or 'clamp', got {sigma_floor!r}")
+        self.sigma_floor = sigma_floor
         self.n_mix = n_mix
         self.sigma_min = sigma_min
         self.scale_m = scale_m
@@ -80,7 +85,11 @@ class MixtureDecoder(nn.Module):
             steps = torch.arange(1, x.shape[0] + 1, dtype=x.dtype, device=x.device)
             prior = prior + steps.view(-1, *[1] * (offset.ndim - 1)) * velocity.unsqueeze(-2)
         mean = prior + offset * self.scale_m
-        sigma = (torch.exp(0.5 * o[..., SIGMA]) * self.scale_m).clamp_min(self.sigma_min)
+        sigma = torch.exp(0.5 * o[..., SIGMA]) * self.scale_m
+        if self.sigma_floor == "soft":
+            sigma = sigma + self.sigma_min
+        else:
+            sigma = sigma.clamp_min(self.sigma_min)
         rho = torch.tanh(o[..., RHO : RHO + 1]) * RHO_LIMIT
         logits = o[..., WEIGHT : WEIGHT + 1]
         weight = torch.log_softmax(logits, -2) if log_weights else torch.softmax(logits, -2)

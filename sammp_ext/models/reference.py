@@ -101,7 +101,7 @@ class ReferenceSAMMP(SceneForecaster):
         self.decoder_hidden = copy.deepcopy(fast.decoder.hidden)
         self.decoder_out = copy.deepcopy(fast.decoder.out)
         self.n_mix, self.means = fast.decoder.n_mix, fast.decoder.means
-        self.sigma_min = fast.decoder.sigma_min
+        self.sigma_min, self.sigma_floor = fast.decoder.sigma_min, fast.decoder.sigma_floor
 
     def forecast(
         self,
@@ -185,7 +185,11 @@ class ReferenceSAMMP(SceneForecaster):
         else:  # offsets from the constant-velocity path
             cv_path = origin[:, :, None, None] + steps * velocity[:, :, None, None]
             mean = cv_path + self.scale_m * o[..., 0:2]
-        sigma = (self.scale_m * torch.exp(o[..., 2:4] / 2)).clamp_min(self.sigma_min)
+        sigma = self.scale_m * torch.exp(o[..., 2:4] / 2)
+        if self.sigma_floor == "soft":  # a floor the gradient passes through
+            sigma = self.sigma_min + sigma
+        else:
+            sigma = sigma.clamp_min(self.sigma_min)
         rho = RHO_LIMIT * torch.tanh(o[..., 4:5])
         logits = o[..., 5:6]  # softmax over the M components
         weight = torch.log_softmax(logits, dim=-2) if log_weights else torch.softmax(logits, -2)

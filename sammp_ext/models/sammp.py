@@ -184,6 +184,7 @@ class SAMMP(SceneForecaster):
             sigma_min=config.sigma_min,
             scale_m=config.input_scale_m,
             means=config.means,
+            sigma_floor=config.sigma_floor,
             dropout=config.dropout,
         )
 

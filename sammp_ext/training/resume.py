@@ -23,6 +23,7 @@ RESUMABLE_CHANGES = frozenset(
         "train.device",
         "train.out",
         "train.num_workers",
+        "train.prefetch_factor",
         "train.threads",
         "train.log_every",
         "train.max_val_batches",

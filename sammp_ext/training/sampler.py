@@ -9,12 +9,15 @@ batch of that step, and a resumed run can skip the global batches already done.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler
 
+from sammp_ext.config import TrainConfig
 from sammp_ext.data.batch import SceneBatch, collate_scenes
 from sammp_ext.data.dataset import SceneDataset
 
@@ -62,11 +65,17 @@ class TrainBatches(Sampler[list[int]]):
                 f"train.batch_size = {batch_size} is the global batch: it must be at least the "
                 f"number of processes ({world_size})"
             )
-        self.batch_size = batch_size
+        self.n, self.batch_size, self.seed = n, batch_size, seed
         self.rank, self.world_size = rank, world_size
         self.total = global_batch_count(n, batch_size, world_size, limit)
+        self.set_epoch(epoch, start)
+
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
+        """Deal epoch ``epoch``'s batches from batch ``start`` on at the next iteration: one
+        sampler, hence one loader with persistent workers, serves every epoch (the loader
+        draws batches from it in the main process)."""
         self.start = min(start, self.total)
-        self.order = epoch_permutation(n, seed, epoch)
+        self.order = epoch_permutation(self.n, self.seed, epoch)
 
     def __len__(self) -> int:
         return self.total - self.start
@@ -96,22 +105,66 @@ class ValBatches(Sampler[list[int]]):
             yield list(self.indices[i : i + self.local_batch])
 
 
+def usable_cores() -> int:
+    """The CPUs this process may run on (its affinity mask, where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+@dataclass(frozen=True)
+class LoaderSettings:
+    """How the DataLoader feeds the model: ``workers`` processes (0: the main process reads),
+    each keeping ``prefetch_factor`` batches ready, kept alive across epochs, and batches in
+    page-locked memory for an asynchronous copy to a GPU."""
+
+    workers: int = 0
+    prefetch_factor: int = 4
+    pin_memory: bool = False
+
+
+# A worker's batch of 128 scenes takes ~2-4 ms (docs/benchmarks.md), so a few workers outrun
+# a GPU's step; more only cost memory and start-up.
+MAX_AUTO_WORKERS = 4
+
+
+def loader_settings(
+    train: TrainConfig, device: torch.device, *, processes: int = 1
+) -> LoaderSettings:
+    """``train.num_workers`` and ``train.prefetch_factor`` resolved for ``device``, where
+    ``processes`` training processes share this machine's CPUs. ``"auto"``: no worker on a
+    CPU (a worker competes with the training threads for the same cores: measured in
+    docs/benchmarks.md), on CUDA up to ``MAX_AUTO_WORKERS`` per process, leaving a core for
+    the process itself."""
+    cuda = device.type == "cuda"
+    if train.num_workers != "auto":
+        workers = train.num_workers
+    elif cuda:
+        workers = min(MAX_AUTO_WORKERS, max(1, usable_cores() // max(1, processes) - 1))
+    else:
+        workers = 0
+    return LoaderSettings(workers, train.prefetch_factor, pin_memory=cuda)
+
+
 def scene_loader(
     dataset: SceneDataset,
     batches: Sampler[list[int]],
     *,
-    num_workers: int,
-    device: torch.device,
+    settings: LoaderSettings,
     seed: int = 0,
 ) -> DataLoader[SceneBatch]:
     """The DataLoader of training and validation: whole batches from ``batches`` gathered by
-    the dataset at once, pinned for a GPU. Its own generator (seeded with ``seed``) seeds the
-    workers, so the global RNG is never drawn from and a resumed run matches."""
+    the dataset at once. Its own generator (seeded with ``seed``) seeds the workers, so the
+    global RNG is never drawn from and a resumed run matches; the dataset draws no random
+    numbers, so the batches do not depend on the worker count."""
+    workers = settings.workers
     return DataLoader(
         dataset,
         batch_sampler=batches,
         collate_fn=collate_scenes,
-        num_workers=num_workers,
-        pin_memory=device.type == "cuda",
+        num_workers=workers,
+        pin_memory=settings.pin_memory,
+        persistent_workers=workers > 0,
+        prefetch_factor=settings.prefetch_factor if workers > 0 else None,
         generator=torch.Generator().manual_seed(seed),
     )

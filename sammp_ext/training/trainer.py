@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import shutil
 import sys
 import time
@@ -26,6 +27,7 @@ from typing import Any, cast
 import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from sammp_ext.agreement import check_lanes, check_protocol, check_same_data, data_identity
@@ -51,9 +53,15 @@ from sammp_ext.training.distributed import DistContext, distributed
 from sammp_ext.training.objective import batch_nll, to_device
 from sammp_ext.training.resume import check_init, check_resumable
 from sammp_ext.training.rng import capture_rng, restore_rng, seed_all
-from sammp_ext.training.sampler import TrainBatches, derive_seed, global_batch_count, scene_loader
+from sammp_ext.training.sampler import (
+    TrainBatches,
+    derive_seed,
+    global_batch_count,
+    loader_settings,
+    scene_loader,
+)
 from sammp_ext.training.schedule import learning_rate
-from sammp_ext.training.validation import validation_mnll
+from sammp_ext.training.validation import validation_loader, validation_mnll
 
 # Purposes mixed into derived seeds, so that no two random streams coincide.
 _SEED_DROPOUT, _SEED_LOADER, _SEED_RESUMED_RANK = 1, 2, 3
@@ -314,6 +322,11 @@ class _Run:
         self.elapsed_before = 0.0
         self.started = time.monotonic()
         self.saved_step: int | None = None  # step of the last checkpoint in last.pt
+        processes = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))  # torchrun's, on this machine
+        self.loader_settings = loader_settings(tc, ctx.device, processes=processes)
+        # one sampler and loader for all epochs, so that loader workers persist
+        self.train_batches: TrainBatches | None = None
+        self.train_loader: DataLoader[SceneBatch] | None = None
 
     # -- checkpoints -------------------------------------------------------------------------
 
@@ -406,23 +419,26 @@ class _Run:
 
     def train_epoch(self, train_set: SceneDataset, log: MetricsLog) -> None:
         tc, ctx = self.config.train, self.ctx
-        sampler = TrainBatches(
-            len(train_set),
-            tc.batch_size,
-            seed=tc.seed,
-            epoch=self.epoch,
-            rank=ctx.rank,
-            world_size=ctx.world_size,
-            start=self.batch_in_epoch,
-            limit=tc.max_batches_per_epoch,
-        )
-        loader = scene_loader(
-            train_set,
-            sampler,
-            num_workers=tc.num_workers,
-            device=ctx.device,
-            seed=derive_seed(tc.seed, _SEED_LOADER, self.epoch, self.batch_in_epoch),
-        )
+        if self.train_batches is None or self.train_loader is None:
+            self.train_batches = TrainBatches(
+                len(train_set),
+                tc.batch_size,
+                seed=tc.seed,
+                epoch=self.epoch,
+                rank=ctx.rank,
+                world_size=ctx.world_size,
+                start=self.batch_in_epoch,
+                limit=tc.max_batches_per_epoch,
+            )
+            self.train_loader = scene_loader(
+                train_set,
+                self.train_batches,
+                settings=self.loader_settings,
+                seed=derive_seed(tc.seed, _SEED_LOADER),
+            )
+        else:
+            self.train_batches.set_epoch(self.epoch, start=self.batch_in_epoch)
+        sampler, loader = self.train_batches, self.train_loader
         bar = tqdm(
             total=sampler.total,
             initial=sampler.start,
@@ -547,12 +563,13 @@ def train(
         if ctx.is_main:
             write_config(config, run_dir)
         session_agents, session_seconds = 0, 0.0
+        val_loader = validation_loader(val_set, config, ctx, run.loader_settings)
         while run.epoch < config.train.epochs:
             agents_before, tick = run.agent_samples, time.monotonic()
             run.train_epoch(train_set, log)
             session_agents += run.agent_samples - agents_before
             session_seconds += time.monotonic() - tick
-            val = validation_mnll(run.model, val_set, config, ctx, progress=progress)
+            val = validation_mnll(run.model, val_loader, config, ctx, progress=progress)
             run.end_epoch(val, log)
         run.model.eval()
         return TrainResult(

@@ -5,26 +5,22 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from sammp_ext.config import Config
+from sammp_ext.data.batch import SceneBatch
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.training.distributed import DistContext
 from sammp_ext.training.objective import batch_nll, to_device
-from sammp_ext.training.sampler import ValBatches, scene_loader
+from sammp_ext.training.sampler import LoaderSettings, ValBatches, scene_loader
 
 
-@torch.no_grad()
-def validation_mnll(
-    model: nn.Module,
-    dataset: SceneDataset,
-    config: Config,
-    ctx: DistContext,
-    *,
-    progress: bool = True,
-) -> float | None:
-    """MNLL over the first ``train.max_val_batches`` batches (all when 0), summed over ranks;
-    None when they hold no valid future step."""
+def validation_loader(
+    dataset: SceneDataset, config: Config, ctx: DistContext, settings: LoaderSettings
+) -> DataLoader[SceneBatch]:
+    """This rank's share of the first ``train.max_val_batches`` validation batches (all when
+    0), in file order; one loader serves every epoch's validation."""
     tc = config.train
     sampler = ValBatches(
         len(dataset),
@@ -33,7 +29,20 @@ def validation_mnll(
         world_size=ctx.world_size,
         limit=tc.max_val_batches,
     )
-    loader = scene_loader(dataset, sampler, num_workers=tc.num_workers, device=ctx.device)
+    return scene_loader(dataset, sampler, settings=settings)
+
+
+@torch.no_grad()
+def validation_mnll(
+    model: nn.Module,
+    loader: DataLoader[SceneBatch],
+    config: Config,
+    ctx: DistContext,
+    *,
+    progress: bool = True,
+) -> float | None:
+    """MNLL over ``loader``'s batches (``validation_loader``), summed over ranks; None when
+    they hold no valid future step."""
     was_training = model.training
     model.eval()
     totals = torch.zeros(2, dtype=torch.float64, device=ctx.device)
