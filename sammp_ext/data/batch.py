@@ -64,7 +64,7 @@ class SceneBatch:
     def __reduce__(self) -> tuple[Any, ...]:
         """Pickled as one byte buffer holding every field: a loader worker hands the training
         process one block of shared memory per batch instead of one per tensor (11), which
-        made the worker path 4-5x slower than reading in the main process
+        made the worker path 2-4.5x slower than reading in the main process
         (docs/benchmarks.md, "Loader with workers")."""
         return (_unpack_batch, _pack_batch(self))
 

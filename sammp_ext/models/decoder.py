@@ -29,7 +29,8 @@ class MixtureDecoder(nn.Module):
       over time. SAMMP gives the constant-velocity path as the prior; offsets from the last
       position alone train far worse (docs/model.md).
 
-    The rest is per step: ``sigma = max(scale_m * exp(o34 / 2), sigma_min)``, ``rho =
+    The rest is per step: ``sigma = max(scale_m * exp(o34 / 2), sigma_min)`` (``sigma_floor =
+    "soft"``: ``sigma_min + scale_m * exp(o34 / 2)``, a floor with a gradient), ``rho =
     RHO_LIMIT * tanh(o5)``, ``weight = softmax_m(o6)`` (``log_softmax_m(o6)`` with
     ``log_weights``, the training loss's input).
     """

@@ -34,7 +34,9 @@ RESUMABLE_CHANGES = frozenset(
 # [model] keys a fine-tuned run (train.init) may set apart from the run it starts from: they
 # change neither the parameters' shapes nor what the weights compute. Any other difference
 # (the kind, sizes, heads, layers, input scale) is refused.
-INIT_FREE_MODEL_KEYS = frozenset({"model.dropout", "model.sigma_min", *IMPLEMENTATION_KEYS})
+INIT_FREE_MODEL_KEYS = frozenset(
+    {"model.dropout", "model.sigma_min", "model.sigma_floor", *IMPLEMENTATION_KEYS}
+)
 # Sections that define the experiment a resumed run continues ([data] holds paths only).
 RESUME_SECTIONS = ("model", "train", "scenes", "lanes")
 

@@ -123,8 +123,8 @@ class LoaderSettings:
     pin_memory: bool = False
 
 
-# A worker's batch of 128 scenes takes ~2-4 ms (docs/benchmarks.md), so a few workers outrun
-# a GPU's step; more only cost memory and start-up.
+# A worker gathers and hands over a batch of 128 scenes in ~4-6 ms (docs/benchmarks.md), so a
+# few workers outrun the 20 000 scenes/s a GPU step asks; more only cost memory and start-up.
 MAX_AUTO_WORKERS = 4
 
 
@@ -133,9 +133,8 @@ def loader_settings(
 ) -> LoaderSettings:
     """``train.num_workers`` and ``train.prefetch_factor`` resolved for ``device``, where
     ``processes`` training processes share this machine's CPUs. ``"auto"``: no worker on a
-    CPU (a worker competes with the training threads for the same cores: measured in
-    docs/benchmarks.md), on CUDA up to ``MAX_AUTO_WORKERS`` per process, leaving a core for
-    the process itself."""
+    CPU (there a worker made training no faster: docs/benchmarks.md), on CUDA up to
+    ``MAX_AUTO_WORKERS`` per process, leaving a core for the process itself."""
     cuda = device.type == "cuda"
     if train.num_workers != "auto":
         workers = train.num_workers
