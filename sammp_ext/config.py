@@ -98,7 +98,8 @@ RULES: dict[str, dict[str, Rule]] = {
     },
     "train": {
         "epochs": NON_NEGATIVE, "batch_size": COUNT, "lr": NON_NEGATIVE, "lr_decay": POSITIVE,
-        "warmup_steps": NON_NEGATIVE, "weight_decay": NON_NEGATIVE, "seed": NON_NEGATIVE,
+        "warmup_steps": NON_NEGATIVE, "min_of_k_steps": NON_NEGATIVE, "weight_decay": NON_NEGATIVE,
+        "seed": NON_NEGATIVE,
         "max_batches_per_epoch": NON_NEGATIVE, "max_val_batches": NON_NEGATIVE,
         "num_workers": NON_NEGATIVE, "prefetch_factor": COUNT, "threads": NON_NEGATIVE,
         "log_every": COUNT,
@@ -256,6 +257,7 @@ class TrainConfig(_Checked):
     lr_schedule: Literal["cosine", "exponential"] = "cosine"  # see docs/training.md
     lr_decay: float = 1.0  # exponential schedule: learning rate multiplied by this every epoch
     warmup_steps: int = 0  # the rate rises linearly from lr / warmup_steps over these steps
+    min_of_k_steps: int = 0  # the first steps train on the minimum-of-K loss (docs/training.md)
     weight_decay: float = 0.0  # Adam weight decay
     grad_clip: float = 5.0  # gradient norm clipping threshold (0 = no clipping)
     seed: int = 0  # seed of weights, shuffling and dropout

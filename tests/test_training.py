@@ -170,6 +170,30 @@ def test_validation_mnll_is_the_nll_mean_over_valid_future_steps(cache: Path, tm
     assert result.val_mnll == pytest.approx(expected, rel=1e-5)
 
 
+@pytest.mark.slow
+def test_min_of_k_warm_start_takes_its_steps_then_the_mixture_nll(cache: Path, tmp_path: Path):
+    # lr = 0 keeps the weights, so both runs see the same mixtures on the same batches: the
+    # warm-start steps log the minimum-of-K loss, an upper bound of the mixture NLL (strict:
+    # every component keeps some weight), and the later steps the mixture NLL itself.
+    steps = ("train.epochs=1", "train.max_batches_per_epoch=5", "train.log_every=1", "train.lr=0")
+    plain = train(_config(*steps), data=cache, out=tmp_path / "plain", progress=False)
+    warm = train(
+        _config(*steps, "train.min_of_k_steps=3"), data=cache, out=tmp_path / "warm", progress=False
+    )
+    loss = {
+        name: [
+            r["train_loss"]
+            for r in read_metrics(result.run_dir / "metrics.jsonl")
+            if r["kind"] == "step"
+        ]
+        for name, result in (("plain", plain), ("warm", warm))
+    }
+    assert len(loss["plain"]) == len(loss["warm"]) == 5
+    assert all(w > p + 1e-6 for w, p in zip(loss["warm"][:3], loss["plain"][:3], strict=True))
+    assert loss["warm"][3:] == pytest.approx(loss["plain"][3:], rel=1e-12)
+    assert warm.val_mnll == pytest.approx(plain.val_mnll, rel=1e-12)  # validation: the NLL
+
+
 _KILLABLE = textwrap.dedent(
     """
     import sys, time

@@ -1,4 +1,4 @@
-"""The mixture negative log-likelihood of the paper, the only training loss.
+"""The mixture negative log-likelihood of the paper, the training loss.
 
 For one component with error ``d = (x - mu_x, y - mu_y)``::
 
@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from sammp_ext.errors import ConfigError
-from sammp_ext.models.mixture import check_shapes, unpack
+from sammp_ext.models.mixture import Mixture, check_shapes, unpack
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -58,8 +58,8 @@ def mixture_nll(
     # At least float32 whatever the autocast precision (float64 stays float64).
     with torch.autocast(mixture.device.type, enabled=False):
         return _mixture_nll(
-            _at_least_fp32(mixture),
-            _at_least_fp32(target),
+            at_least_fp32(mixture),
+            at_least_fp32(target),
             mask,
             sigma_min,
             rho_eps,
@@ -68,7 +68,7 @@ def mixture_nll(
         )
 
 
-def _at_least_fp32(x: Tensor) -> Tensor:
+def at_least_fp32(x: Tensor) -> Tensor:
     return x.to(torch.promote_types(x.dtype, torch.float32))
 
 
@@ -81,15 +81,28 @@ def _mixture_nll(
     reduction: Reduction,
     log_weights: bool,
 ) -> Tensor:
+    check_options(sigma_min, rho_eps, reduction)
+    if mask is not None:
+        target = torch.where(mask[..., None], target, torch.zeros_like(target))
+    parts = unpack(mixture)
+    nll_m = component_nll(parts, target, sigma_min=sigma_min, rho_eps=rho_eps)
+    nll = -torch.logsumexp(log_weight(parts, log_weights) - nll_m, dim=-1)  # (..., T)
+    return reduce_steps(nll, mask, reduction)
+
+
+def check_options(sigma_min: float, rho_eps: float, reduction: Reduction) -> None:
+    """Raise ``ConfigError`` for a loss option out of its range."""
     if not sigma_min > 0:
         raise ConfigError(f"sigma_min: expected > 0, got {sigma_min}")
     if not 0 < rho_eps < 1:
         raise ConfigError(f"rho_eps: expected in (0, 1), got {rho_eps}")
     if reduction not in ("mean", "sum", "none"):
         raise ConfigError(f"reduction: expected 'mean', 'sum' or 'none', got {reduction!r}")
-    if mask is not None:
-        target = torch.where(mask[..., None], target, torch.zeros_like(target))
-    parts = unpack(mixture)
+
+
+def component_nll(parts: Mixture, target: Tensor, *, sigma_min: float, rho_eps: float) -> Tensor:
+    """``(..., T, M)``: each component's Gaussian NLL of ``target`` ``(..., T, 2)`` (finite
+    everywhere: masked targets must already be replaced)."""
     d = target.unsqueeze(-2) - parts.mean  # (..., T, M, 2)
     sx = parts.sigma[..., 0].clamp_min(sigma_min)
     sy = parts.sigma[..., 1].clamp_min(sigma_min)
@@ -98,10 +111,19 @@ def _mixture_nll(
     one_minus_rho2 = (1.0 - rho) * (1.0 + rho)
     # The paper's quadratic form as a sum of squares, so rounding cannot make it negative.
     quad = (zx - rho * zy).square() / one_minus_rho2 + zy.square()
-    nll_m = 0.5 * quad + LOG_2PI + torch.log(sx) + torch.log(sy) + 0.5 * torch.log(one_minus_rho2)
+    return 0.5 * quad + LOG_2PI + torch.log(sx) + torch.log(sy) + 0.5 * torch.log(one_minus_rho2)
+
+
+def log_weight(parts: Mixture, log_weights: bool) -> Tensor:
+    """``(..., T, M)`` log-weights: the field itself when it holds them, else its clamped log."""
     weight = parts.weight
-    log_w = weight if log_weights else torch.log(weight.clamp_min(torch.finfo(weight.dtype).tiny))
-    nll = -torch.logsumexp(log_w - nll_m, dim=-1)  # (..., T)
+    if log_weights:
+        return weight
+    return torch.log(weight.clamp_min(torch.finfo(weight.dtype).tiny))
+
+
+def reduce_steps(nll: Tensor, mask: Tensor | None, reduction: Reduction) -> Tensor:
+    """``nll`` ``(..., T)`` zeroed where ``mask`` is False, then reduced (see ``mixture_nll``)."""
     if mask is not None:
         nll = torch.where(mask, nll, torch.zeros_like(nll))
     if reduction == "none":

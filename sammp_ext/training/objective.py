@@ -1,4 +1,5 @@
-"""The training objective on one batch: the mixture NLL summed over valid future steps.
+"""The training objective on one batch: the mixture NLL (or, in a warm start, the
+minimum-of-K loss) summed over valid future steps.
 
 Sums and counts, not means, so that data-parallel ranks can add them up and a loss over
 several ranks equals the loss over the union of their batches.
@@ -10,7 +11,7 @@ import torch
 from torch import Tensor, nn
 
 from sammp_ext.data.batch import SceneBatch
-from sammp_ext.losses import mixture_nll
+from sammp_ext.losses import min_of_k_nll, mixture_nll
 
 
 def to_device(batch: SceneBatch, device: torch.device) -> SceneBatch:
@@ -23,12 +24,13 @@ def loss_mask(batch: SceneBatch) -> Tensor:
     return batch.fut_mask & batch.agent_mask[..., None]
 
 
-def batch_nll(model: nn.Module, batch: SceneBatch, *, sigma_min: float) -> tuple[Tensor, Tensor]:
-    """Sum of the mixture NLL over the valid future steps of all real vehicles, and their
-    count: two scalars (the sum carries the gradient)."""
+def batch_nll(
+    model: nn.Module, batch: SceneBatch, *, sigma_min: float, min_of_k: bool = False
+) -> tuple[Tensor, Tensor]:
+    """Sum of the mixture NLL (``min_of_k``: of the minimum-of-K loss) over the valid future
+    steps of all real vehicles, and their count: two scalars (the sum carries the gradient)."""
     mask = loss_mask(batch)
     mixture = model(batch, log_weights=True)  # the weights' logits kept: log_softmax, no clamp
-    nll = mixture_nll(
-        mixture, batch.fut, mask, sigma_min=sigma_min, reduction="sum", log_weights=True
-    )
+    loss = min_of_k_nll if min_of_k else mixture_nll
+    nll = loss(mixture, batch.fut, mask, sigma_min=sigma_min, reduction="sum", log_weights=True)
     return nll, mask.sum()

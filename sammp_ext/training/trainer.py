@@ -382,7 +382,12 @@ class _Run:
         tc, ctx = self.config.train, self.ctx
         batch = to_device(batch, ctx.device)
         with precision_autocast(tc.precision, ctx.device.type):
-            nll, count = batch_nll(self.net, batch, sigma_min=self.config.model.sigma_min)
+            nll, count = batch_nll(
+                self.net,
+                batch,
+                sigma_min=self.config.model.sigma_min,
+                min_of_k=self.step < tc.min_of_k_steps,
+            )
         agents = batch.agent_mask.sum()
         totals = ctx.all_reduce_sum(torch.stack([nll.detach(), count, agents]).double())
         # DDP averages gradients over ranks: scaling by W makes that the union batch's mean.
