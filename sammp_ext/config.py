@@ -224,6 +224,7 @@ class ModelConfig(_Checked):
     layer_norm: bool = False  # layer normalisation after each residual attention
     input_scale_m: float = 10.0  # positions are divided by this before the encoder [m]
     means: Literal["cumsum", "direct"] = "cumsum"  # summed per-step displacements, or direct
+    sigmas: Literal["direct", "cumsum"] = "direct"  # per-step sigmas, or summed increments
     lstm: Literal["auto", "fused", "torch"] = "auto"  # LSTM implementation (same weights)
 
     def __post_init__(self) -> None:

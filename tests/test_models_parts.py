@@ -171,8 +171,9 @@ def test_attention_rejects_heads_that_do_not_divide_the_width() -> None:
 
 
 @pytest.mark.parametrize("floor", ["clamp", "soft"])
-def test_decoder_applies_the_papers_activations_in_metres(floor: str) -> None:
-    dec = MixtureDecoder(8, 16, 3, sigma_min=0.1, scale_m=10.0, sigma_floor=floor)  # type: ignore[arg-type]
+@pytest.mark.parametrize("sigmas", ["direct", "cumsum"])
+def test_decoder_applies_the_papers_activations_in_metres(floor: str, sigmas: str) -> None:
+    dec = MixtureDecoder(8, 16, 3, sigma_min=0.1, scale_m=10.0, sigma_floor=floor, sigmas=sigmas)  # type: ignore[arg-type]
     x, origin = torch.randn(4, 5, 8), torch.randn(5, 2) * 30  # (T, N, D), (N, 2)
     o = dec.out(dec.hidden(x)).view(4, 5, 3, 6).double()
     mix = unpack(dec(x, origin).double())
@@ -181,7 +182,14 @@ def test_decoder_applies_the_papers_activations_in_metres(floor: str) -> None:
     for t in range(4):
         position = position + 10 * o[t, ..., 0:2]
         torch.testing.assert_close(mix.mean[t], position, atol=1e-5, rtol=1e-6)
-    sigma = 10 * torch.exp(o[..., 2:4] / 2)
+    if sigmas == "direct":
+        sigma = 10 * torch.exp(o[..., 2:4] / 2)
+    else:  # increments of 0.1 exp(o / 2) summed step by step, by a Python loop
+        steps, total = [], torch.zeros_like(o[0, ..., 2:4])
+        for t in range(4):
+            total = total + 0.1 * torch.exp(o[t, ..., 2:4] / 2)
+            steps.append(total)
+        sigma = torch.stack(steps)
     if floor == "clamp":
         expected_sigma = torch.maximum(sigma, torch.tensor(0.1).double())
     else:  # the floor added: sigma_min + scale exp(o / 2), above it everywhere

@@ -24,6 +24,7 @@ CONFIGS = {
     "no second attention": dataclasses.replace(SMALL, second_attention=False),
     "direct means": dataclasses.replace(LANES, means="direct"),
     "soft sigma floor": dataclasses.replace(SMALL, sigma_floor="soft"),
+    "accumulated sigmas": dataclasses.replace(LANES, sigmas="cumsum"),
 }
 
 

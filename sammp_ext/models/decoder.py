@@ -11,6 +11,7 @@ from sammp_ext.models.mixture import MEAN, N_PARAMS, RHO, RHO_LIMIT, SIGMA, WEIG
 
 MeanMode = Literal["cumsum", "direct"]
 SigmaFloor = Literal["clamp", "soft"]
+SigmaMode = Literal["direct", "cumsum"]
 
 
 class MixtureDecoder(nn.Module):
@@ -29,10 +30,18 @@ class MixtureDecoder(nn.Module):
       over time. SAMMP gives the constant-velocity path as the prior; offsets from the last
       position alone train far worse (docs/model.md).
 
-    The rest is per step: ``sigma = max(scale_m * exp(o34 / 2), sigma_min)`` (``sigma_floor =
-    "soft"``: ``sigma_min + scale_m * exp(o34 / 2)``, a floor with a gradient), ``rho =
-    RHO_LIMIT * tanh(o5)``, ``weight = softmax_m(o6)`` (``log_softmax_m(o6)`` with
-    ``log_weights``, the training loss's input).
+    The standard deviations, ``s = max(raw, sigma_min)`` (``sigma_floor = "soft"``:
+    ``sigma_min + raw``, a floor with a gradient), in one of two forms:
+
+    - ``sigmas = "direct"`` (the paper's): ``raw_t = scale_m * exp(o34_t / 2)``, each step's
+      from that step's features alone.
+    - ``sigmas = "cumsum"``: accumulated per-step increments, ``raw_t = sigma_min * sum_{s <=
+      t} exp(o34_s / 2)``: a constant output already grows sigma linearly with the horizon
+      (by ``sigma_min`` a step at ``o34 = 0``), as the error of a velocity does, so the network
+      learns a rate per scene instead of a 50-fold profile over the steps.
+
+    The rest is per step: ``rho = RHO_LIMIT * tanh(o5)``, ``weight = softmax_m(o6)``
+    (``log_softmax_m(o6)`` with ``log_weights``, the training loss's input).
     """
 
     def __init__(
@@ -45,11 +54,15 @@ class MixtureDecoder(nn.Module):
         scale_m: float,
         means: MeanMode = "cumsum",
         sigma_floor: SigmaFloor = "clamp",
+        sigmas: SigmaMode = "direct",
         dropout: float = 0.0,
     ) -> None:
         super().__init__()
         if means not in ("cumsum", "direct"):
             raise ValueError(f"means: expected 'cumsum' or 'direct', got {means!r}")
+        if sigmas not in ("cumsum", "direct"):
+            raise ValueError(f"sigmas: expected 'cumsum' or 'direct', got {sigmas!r}")
+        self.sigmas = sigmas
         if sigma_floor not in ("soft", "clamp"):
             raise ValueError(f"sigma_floor: expected 'soft' or 'clamp', got {sigma_floor!r}")
         self.sigma_floor = sigma_floor
@@ -86,7 +99,11 @@ class MixtureDecoder(nn.Module):
             steps = torch.arange(1, x.shape[0] + 1, dtype=x.dtype, device=x.device)
             prior = prior + steps.view(-1, *[1] * (offset.ndim - 1)) * velocity.unsqueeze(-2)
         mean = prior + offset * self.scale_m
-        sigma = torch.exp(0.5 * o[..., SIGMA]) * self.scale_m
+        growth = torch.exp(0.5 * o[..., SIGMA])
+        if self.sigmas == "cumsum":
+            sigma = torch.cumsum(growth, dim=0) * self.sigma_min
+        else:
+            sigma = growth * self.scale_m
         if self.sigma_floor == "soft":
             sigma = sigma + self.sigma_min
         else:

@@ -102,6 +102,7 @@ class ReferenceSAMMP(SceneForecaster):
         self.decoder_out = copy.deepcopy(fast.decoder.out)
         self.n_mix, self.means = fast.decoder.n_mix, fast.decoder.means
         self.sigma_min, self.sigma_floor = fast.decoder.sigma_min, fast.decoder.sigma_floor
+        self.sigmas = fast.decoder.sigmas
 
     def forecast(
         self,
@@ -185,7 +186,10 @@ class ReferenceSAMMP(SceneForecaster):
         else:  # offsets from the constant-velocity path
             cv_path = origin[:, :, None, None] + steps * velocity[:, :, None, None]
             mean = cv_path + self.scale_m * o[..., 0:2]
-        sigma = self.scale_m * torch.exp(o[..., 2:4] / 2)
+        if self.sigmas == "cumsum":  # sigma_min a step at o = 0, summed over the steps
+            sigma = self.sigma_min * torch.exp(o[..., 2:4] / 2).cumsum(dim=2)
+        else:
+            sigma = self.scale_m * torch.exp(o[..., 2:4] / 2)
         if self.sigma_floor == "soft":  # a floor the gradient passes through
             sigma = self.sigma_min + sigma
         else:

@@ -185,6 +185,7 @@ class SAMMP(SceneForecaster):
             scale_m=config.input_scale_m,
             means=config.means,
             sigma_floor=config.sigma_floor,
+            sigmas=config.sigmas,
             dropout=config.dropout,
         )
 
