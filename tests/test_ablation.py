@@ -473,6 +473,7 @@ def test_shipped_ablation_varies_one_key(name: str) -> None:
 # road, the variants are the product of these keys' values.
 SHIPPED_SCENARIOS = {
     "lanes_where": {"model.lanes": [False, True]},
+    "convergence_check": {"model.lanes": [False, True]},
     "frame": {"model.lanes": [False, True], "scenes.frame": ["world", "ego_heading"]},
     "means": {"model.means": ["cumsum", "direct"]},
 }
@@ -493,7 +494,8 @@ def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
     varied = SHIPPED_SCENARIOS[name]
     ablation = load_ablation(REPO / "configs" / "ablations" / f"{name}.toml")
     parts = ablation.scenarios or (ablation,)
-    assert len(parts) >= 3 or not ablation.scenarios
+    # comparisons span three roads at least; the convergence check is the goal's two
+    assert len(parts) >= (2 if name == "convergence_check" else 3) or not ablation.scenarios
     caches = set()
     for part in parts:
         assert len(part.seeds) >= 3, "a comparison needs at least three seeds"
@@ -506,23 +508,27 @@ def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
         reference = _without_keys(runs[0].config, varied)
         assert all(_without_keys(c, varied) == reference for *_, c in runs), part.name
         caches.add(runs[0].config.data.cache)
-        assert runs[0].config.train.epochs * runs[0].config.train.max_batches_per_epoch <= 1600
+        # tiny.toml's budget at most (2 400 steps)
+        assert runs[0].config.train.epochs * runs[0].config.train.max_batches_per_epoch <= 2400
     assert len(caches) == len(parts), "every scenario has its own data"
 
 
-def test_the_convergence_search_varies_only_training_keys() -> None:
+def test_the_convergence_search_varies_only_training_keys_and_ends_with_tiny() -> None:
     ablation = load_ablation(REPO / "configs" / "ablations" / "convergence.toml")
     runs = ablation.runs()
     assert len(ablation.seeds) == 5 and not any(c.model.lanes for *_, c in runs)
 
     def untrained(config: Config) -> dict[str, Any]:
         raw = to_dict(config)
-        del raw["name"], raw["train"]
+        del raw["name"], raw["train"], raw["model"]["sigmas"]
         return raw
 
     assert all(untrained(c) == untrained(runs[0].config) for *_, c in runs)
-    tiny = load_config(REPO / "configs" / "scenarios" / "curve_sparse.toml").train
-    assert runs[-1].config.train == dataclasses.replace(tiny, seed=runs[-1].config.train.seed)
+    assert [c.model.sigmas for *_, c in runs] == ["direct"] * (len(runs) - 5) + ["cumsum"] * 5
+    tiny = load_config(REPO / "configs" / "scenarios" / "curve_sparse.toml")
+    last = runs[-1].config
+    assert last.train == dataclasses.replace(tiny.train, seed=last.train.seed)
+    assert last.model == dataclasses.replace(tiny.model, lanes=False)
 
 
 def test_every_shipped_file_is_tested() -> None:
