@@ -18,15 +18,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from sammp_ext.losses.mixture_nll import (
-    Reduction,
-    at_least_fp32,
-    check_options,
-    component_nll,
-    log_weight,
-    reduce_steps,
-)
-from sammp_ext.models.mixture import check_shapes, unpack
+from sammp_ext.losses.mixture_nll import Reduction, mixture_loss
+from sammp_ext.models.mixture import Mixture
 
 
 def closest_component(mean: Tensor, target: Tensor, mask: Tensor | None) -> Tensor:
@@ -52,16 +45,21 @@ def min_of_k_nll(
 ) -> Tensor:
     """The minimum-of-K loss per (entry, step); arguments and reductions as in
     ``mixture_nll``. The choice of the closest component carries no gradient."""
-    check_shapes(mixture, target, mask)
-    check_options(sigma_min, rho_eps, reduction)
-    with torch.autocast(mixture.device.type, enabled=False):
-        mixture, target = at_least_fp32(mixture), at_least_fp32(target)
-        if mask is not None:
-            target = torch.where(mask[..., None], target, torch.zeros_like(target))
-        parts = unpack(mixture)
-        best = closest_component(parts.mean.detach(), target, mask)  # (...)
-        per_component = component_nll(parts, target, sigma_min=sigma_min, rho_eps=rho_eps)
-        per_component = per_component - log_weight(parts, log_weights)  # (..., T, M)
-        index = best[..., None, None].expand(*per_component.shape[:-1], 1)
-        nll = per_component.gather(-1, index).squeeze(-1)  # (..., T)
-        return reduce_steps(nll, mask, reduction)
+    return mixture_loss(
+        mixture,
+        target,
+        mask,
+        sigma_min=sigma_min,
+        rho_eps=rho_eps,
+        reduction=reduction,
+        log_weights=log_weights,
+        combine=_closest_component_only,
+    )
+
+
+def _closest_component_only(
+    parts: Mixture, target: Tensor, mask: Tensor | None, log_joint: Tensor
+) -> Tensor:
+    best = closest_component(parts.mean.detach(), target, mask)  # (...)
+    index = best[..., None, None].expand(*log_joint.shape[:-1], 1)
+    return -log_joint.gather(-1, index).squeeze(-1)  # (..., T)

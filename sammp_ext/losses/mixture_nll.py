@@ -12,6 +12,7 @@ Units are metres, so the NLL is that of a density per m^2.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Literal
 
 import torch
@@ -54,43 +55,60 @@ def mixture_nll(
             logits: what training passes, exact for tiny weights); else weights, whose log
             is taken with a clamp at the dtype's smallest normal number.
     """
-    check_shapes(mixture, target, mask)
-    # At least float32 whatever the autocast precision (float64 stays float64).
-    with torch.autocast(mixture.device.type, enabled=False):
-        return _mixture_nll(
-            at_least_fp32(mixture),
-            at_least_fp32(target),
-            mask,
-            sigma_min,
-            rho_eps,
-            reduction,
-            log_weights,
-        )
+    return mixture_loss(
+        mixture,
+        target,
+        mask,
+        sigma_min=sigma_min,
+        rho_eps=rho_eps,
+        reduction=reduction,
+        log_weights=log_weights,
+        combine=_all_components,
+    )
 
 
-def at_least_fp32(x: Tensor) -> Tensor:
-    return x.to(torch.promote_types(x.dtype, torch.float32))
+def _all_components(
+    parts: Mixture, target: Tensor, mask: Tensor | None, log_joint: Tensor
+) -> Tensor:
+    return -torch.logsumexp(log_joint, dim=-1)
 
 
-def _mixture_nll(
+# (parts, target with masked entries replaced, mask, ln p_m + ln N_m (..., T, M)) -> (..., T)
+Combine = Callable[[Mixture, Tensor, Tensor | None, Tensor], Tensor]
+
+
+def mixture_loss(
     mixture: Tensor,
     target: Tensor,
     mask: Tensor | None,
+    *,
     sigma_min: float,
     rho_eps: float,
     reduction: Reduction,
     log_weights: bool,
+    combine: Combine,
 ) -> Tensor:
-    check_options(sigma_min, rho_eps, reduction)
-    if mask is not None:
-        target = torch.where(mask[..., None], target, torch.zeros_like(target))
-    parts = unpack(mixture)
-    nll_m = component_nll(parts, target, sigma_min=sigma_min, rho_eps=rho_eps)
-    nll = -torch.logsumexp(log_weight(parts, log_weights) - nll_m, dim=-1)  # (..., T)
-    return reduce_steps(nll, mask, reduction)
+    """The frame of this package's losses (arguments as in ``mixture_nll``): shapes and options
+    checked, at least float32 whatever the autocast precision (float64 stays float64), masked
+    targets replaced, each component's joint log-density ``ln p_m + ln N_m`` ``(..., T, M)``,
+    then ``combine`` makes it a per-step loss ``(..., T)``, which is reduced."""
+    check_shapes(mixture, target, mask)
+    _check_options(sigma_min, rho_eps, reduction)
+    with torch.autocast(mixture.device.type, enabled=False):
+        mixture, target = _at_least_fp32(mixture), _at_least_fp32(target)
+        if mask is not None:
+            target = torch.where(mask[..., None], target, torch.zeros_like(target))
+        parts = unpack(mixture)
+        nll_m = _component_nll(parts, target, sigma_min=sigma_min, rho_eps=rho_eps)
+        log_joint = _log_weight(parts, log_weights) - nll_m
+        return _reduce_steps(combine(parts, target, mask, log_joint), mask, reduction)
 
 
-def check_options(sigma_min: float, rho_eps: float, reduction: Reduction) -> None:
+def _at_least_fp32(x: Tensor) -> Tensor:
+    return x.to(torch.promote_types(x.dtype, torch.float32))
+
+
+def _check_options(sigma_min: float, rho_eps: float, reduction: Reduction) -> None:
     """Raise ``ConfigError`` for a loss option out of its range."""
     if not sigma_min > 0:
         raise ConfigError(f"sigma_min: expected > 0, got {sigma_min}")
@@ -100,7 +118,7 @@ def check_options(sigma_min: float, rho_eps: float, reduction: Reduction) -> Non
         raise ConfigError(f"reduction: expected 'mean', 'sum' or 'none', got {reduction!r}")
 
 
-def component_nll(parts: Mixture, target: Tensor, *, sigma_min: float, rho_eps: float) -> Tensor:
+def _component_nll(parts: Mixture, target: Tensor, *, sigma_min: float, rho_eps: float) -> Tensor:
     """``(..., T, M)``: each component's Gaussian NLL of ``target`` ``(..., T, 2)`` (finite
     everywhere: masked targets must already be replaced)."""
     d = target.unsqueeze(-2) - parts.mean  # (..., T, M, 2)
@@ -114,7 +132,7 @@ def component_nll(parts: Mixture, target: Tensor, *, sigma_min: float, rho_eps: 
     return 0.5 * quad + LOG_2PI + torch.log(sx) + torch.log(sy) + 0.5 * torch.log(one_minus_rho2)
 
 
-def log_weight(parts: Mixture, log_weights: bool) -> Tensor:
+def _log_weight(parts: Mixture, log_weights: bool) -> Tensor:
     """``(..., T, M)`` log-weights: the field itself when it holds them, else its clamped log."""
     weight = parts.weight
     if log_weights:
@@ -122,7 +140,7 @@ def log_weight(parts: Mixture, log_weights: bool) -> Tensor:
     return torch.log(weight.clamp_min(torch.finfo(weight.dtype).tiny))
 
 
-def reduce_steps(nll: Tensor, mask: Tensor | None, reduction: Reduction) -> Tensor:
+def _reduce_steps(nll: Tensor, mask: Tensor | None, reduction: Reduction) -> Tensor:
     """``nll`` ``(..., T)`` zeroed where ``mask`` is False, then reduced (see ``mixture_nll``)."""
     if mask is not None:
         nll = torch.where(mask, nll, torch.zeros_like(nll))
