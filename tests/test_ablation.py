@@ -496,6 +496,7 @@ def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
     parts = ablation.scenarios or (ablation,)
     # comparisons span three roads at least; the convergence check is the goal's two
     assert len(parts) >= (2 if name == "convergence_check" else 3) or not ablation.scenarios
+    tiny = load_config(REPO / "configs" / "tiny.toml").train
     caches = set()
     for part in parts:
         assert len(part.seeds) >= 3, "a comparison needs at least three seeds"
@@ -508,8 +509,9 @@ def test_shipped_scenario_ablation_varies_its_keys_per_road(name: str) -> None:
         reference = _without_keys(runs[0].config, varied)
         assert all(_without_keys(c, varied) == reference for *_, c in runs), part.name
         caches.add(runs[0].config.data.cache)
-        # tiny.toml's budget at most (2 400 steps)
-        assert runs[0].config.train.epochs * runs[0].config.train.max_batches_per_epoch <= 2400
+        # tiny.toml's training on every road (budget, peak rate, schedule), the real one too
+        train = runs[0].config.train
+        assert dataclasses.replace(train, seed=tiny.seed, out=tiny.out) == tiny, part.name
     assert len(caches) == len(parts), "every scenario has its own data"
 
 
