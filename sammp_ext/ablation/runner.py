@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tqdm import tqdm
 
 from sammp_ext.ablation.record import (
     RunRecord,
@@ -36,6 +35,7 @@ from sammp_ext.errors import CacheError, ConfigError, SammpError
 from sammp_ext.evaluation import evaluate
 from sammp_ext.io import atomic_write_text
 from sammp_ext.metrics.scores import GROUPS, Scores
+from sammp_ext.progress import progress_bar
 from sammp_ext.runs.device import resolve_device
 from sammp_ext.training import train
 
@@ -266,7 +266,7 @@ def run_ablation(
         return [done[v, s] for v, s, _ in runs if (v, s) in done]
 
     failures: list[RunFailure] = []
-    bar = tqdm(
+    bar = progress_bar(
         total=len(runs), initial=skipped, desc=f"ablation {ablation.name}", unit="run",
         disable=not progress,
     )  # fmt: skip

@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch.utils.data import Dataset
-from tqdm import tqdm
 
 from lanes import Centerline
 from lanes.window import LaneWindows
@@ -30,6 +29,7 @@ from sammp_ext.data.cache import (
 from sammp_ext.data.manifest import read_manifest
 from sammp_ext.data.scenes import TrackIndex, csr_expand, window_steps
 from sammp_ext.errors import CacheError
+from sammp_ext.progress import progress_bar
 
 
 class SceneDataset(Dataset[SceneBatch]):
@@ -249,5 +249,5 @@ def iter_batches(
     starts = range(0, len(dataset), batch_size)
     if limit:
         starts = starts[:limit]
-    for start in tqdm(starts, desc=desc, disable=not progress, unit="batch"):
+    for start in progress_bar(starts, desc=desc, disable=not progress, unit="batch"):
         yield dataset.__getitems__(np.arange(start, min(start + batch_size, len(dataset))))

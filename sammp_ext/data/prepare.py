@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-from tqdm import tqdm
 
 import sammp_ext
 from lanes import Centerline
@@ -50,6 +49,7 @@ from sammp_ext.data.sources import iter_source, reader
 from sammp_ext.data.thinning import thin_recording
 from sammp_ext.errors import CacheError, ConfigError, DataError
 from sammp_ext.io import folder_lock
+from sammp_ext.progress import progress_bar
 
 RecordingsOrLoader = Iterable[Recording] | Callable[[], Iterable[Recording]]
 
@@ -113,7 +113,9 @@ def _describe_sources(
 ) -> list[dict[str, Any]]:
     files = source_files(sources, exclude=out)
     described = []
-    for path, name in tqdm(files, desc="hashing sources", unit="file", disable=not progress):
+    for path, name in progress_bar(
+        files, desc="hashing sources", unit="file", disable=not progress
+    ):
         described.append(
             {
                 "name": name,
@@ -301,7 +303,7 @@ def _prepare(
     items = iter(recordings() if callable(recordings) else recordings)
     with (
         CacheBuild(out) as build,
-        tqdm(desc="scenes", unit="recording", disable=not progress) as bar,
+        progress_bar(desc="scenes", unit="recording", disable=not progress) as bar,
     ):
         # Neither enumerate nor a tqdm-wrapped iterator: both hold the previous recording
         # while the reader makes the next one, doubling peak memory.
@@ -320,7 +322,7 @@ def _prepare(
                     + "; fix the data, or raise data.max_speed_m_s / data.max_accel_m_s2"
                 )
             warnings += found
-            bar.set_postfix_str(recording.name)
+            bar.set_postfix_str(recording.name, refresh=False)
             described_recordings.append(
                 _add_recording(build, len(names) - 1, recording, scenes, lanes, stats)
             )

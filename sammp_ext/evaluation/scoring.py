@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from sammp_ext.baselines import CVKalman, fit_cv_kalman
 from sammp_ext.data.batch import SceneBatch
@@ -23,6 +22,7 @@ from sammp_ext.inference.track import track_batch
 from sammp_ext.metrics import GROUPS, MetricAccumulator, Rule
 from sammp_ext.metrics.horizons import check_horizons, whole_seconds
 from sammp_ext.metrics.trajectory_set import TrajectorySetAccumulator, trajectory_set_errors
+from sammp_ext.progress import progress_bar
 from sammp_ext.runs import load_trained, resolve_device
 from sammp_ext.runs.agreement import check_run_on_cache
 from sammp_ext.trajectories import TrackingParams
@@ -43,7 +43,7 @@ def fit_baseline(
     taken = 0
     order = np.argsort(_scene_hashes(dataset), kind="stable")
     chunks = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
-    for chunk in tqdm(chunks, desc="fitting cv", unit="batch", disable=not progress):
+    for chunk in progress_bar(chunks, desc="fitting cv", unit="batch", disable=not progress):
         batch = dataset.__getitems__(chunk)
         real = batch.agent_mask.numpy()
         for name in parts:

@@ -41,7 +41,6 @@ import shapely
 import torch
 from scipy import stats
 from torch import Tensor
-from tqdm import tqdm
 
 from lanes.lanelet2 import read_lanelet2
 from sammp_ext.canvas import new_figure, save_png
@@ -57,6 +56,7 @@ from sammp_ext.io import atomic_write_text
 from sammp_ext.losses import mixture_nll
 from sammp_ext.metrics.interaction import joint_metrics, marginal_metrics
 from sammp_ext.metrics.intervals import seed_interval
+from sammp_ext.progress import progress_bar
 from sammp_ext.runs import load_trained
 from sammp_ext.training import train_runs
 
@@ -268,7 +268,7 @@ def score_dataset(
     if 0 < max_scenes < len(dataset):
         order = np.unique(np.linspace(0, len(dataset) - 1, max_scenes).round().astype(np.int64))
     chunks = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
-    for chunk in tqdm(chunks, desc=desc, unit="batch", disable=not progress):
+    for chunk in progress_bar(chunks, desc=desc, unit="batch", disable=not progress):
         batch = dataset.__getitems__(chunk)
         mixture = predict(batch, chunk).detach().cpu().double()
         _score_batch(sums, mixture, batch, scene_location[chunk], steps, dt, areas, rng)
@@ -415,14 +415,17 @@ def run_interaction(
     scores_dir = experiment.out / "scores"
     scores: dict[str, dict[str, Any]] = {}
     for _, _, run_dir in jobs_list:
-        scores[run_dir.name] = _scores_once(
+        scores[run_dir.name] = scores_once(
             scores_dir / f"{run_dir.name}.json",
-            partial(_score_run, run_dir, targets, areas, experiment, progress),
+            targets,
+            partial(_score_run, run_dir, areas=areas, experiment=experiment, progress=progress),
         )
-    scores["cv"] = _scores_once(
+    scores["cv"] = scores_once(
         scores_dir / "cv.json",
-        lambda: _score_cv(config, targets, areas, experiment.max_scenes, progress),
-    )
+        targets,
+        partial(_score_cv, config, areas=areas, max_scenes=experiment.max_scenes,
+                progress=progress),
+    )  # fmt: skip
     summary = summarize(experiment, scores)
     table = markdown(experiment, summary)
     files = (
@@ -438,15 +441,19 @@ def _write(path: Path, text: str) -> Path:
     return path
 
 
-def _scores_once(path: Path, compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
-    """A model's scores, computed once: the held-out locations are scored one time per
-    final model, and a rerun reads what was written."""
-    if path.is_file():
-        found: dict[str, Any] = json.loads(path.read_text())
-        return found
-    scores = compute()
-    _write(path, json.dumps(scores, indent=2) + "\n")
-    return scores
+def scores_once(
+    path: Path, targets: Targets, compute: Callable[[Targets], dict[str, Any]]
+) -> dict[str, Any]:
+    """A model's scores on ``targets``, each target computed once: the held-out locations are
+    scored one time per final model, a rerun reads what was written, and a target added to
+    the experiment later (a held-out list filled in) is computed alone and written beside the
+    others."""
+    found: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    missing = {name: target for name, target in targets.items() if name not in found}
+    if missing:
+        found.update(compute(missing))
+        _write(path, json.dumps(found, indent=2) + "\n")
+    return {name: found[name] for name in targets}
 
 
 Targets = Mapping[str, tuple[Config, tuple[str, ...]]]  # name -> (cache config, splits)

@@ -16,11 +16,10 @@ import subprocess
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from tqdm import tqdm
-
 from sammp_ext.config import SimulationConfig
 from sammp_ext.data.sources.sumo_format import FCD_FILE
 from sammp_ext.io import atomic_path
+from sammp_ext.progress import progress_bar
 from sammp_ext.simulation.binaries import SumoError, find_binary, sumo_env
 
 STEP_S = 0.1
@@ -94,7 +93,7 @@ def _sumo_with_progress(
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
         ) as proc,
-        tqdm(
+        progress_bar(
             total=round(total),
             unit="s",
             desc=f"SUMO {config.scenario}",

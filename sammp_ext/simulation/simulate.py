@@ -19,13 +19,13 @@ from typing import Any, cast
 
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
-from tqdm import tqdm
 
 from sammp_ext.config import SimulationConfig
 from sammp_ext.data.sources.noise import NOISE_CORRELATION_S
 from sammp_ext.data.sources.sumo_format import FCD_FILE, INFO_FILE, INFO_FORMAT, SET_FORMAT
 from sammp_ext.errors import ConfigError
 from sammp_ext.io import atomic_write_text, check_folder_path
+from sammp_ext.progress import progress_bar
 from sammp_ext.simulation.binaries import sumo_version
 from sammp_ext.simulation.demand import ROUTES_FILE, VEHICLE_TYPES, write_routes
 from sammp_ext.simulation.network import NET_FILE, build_network
@@ -195,7 +195,7 @@ def simulate(config: SimulationConfig, out: Path, *, progress: bool = True) -> S
     if not is_set(config):
         return _simulate_one(config, out, progress=progress)
     results = []
-    for name, level_config in tqdm(
+    for name, level_config in progress_bar(
         level_runs(config), desc="demand levels", unit="run", disable=not progress, leave=False
     ):
         if simulation_is_current(level_config, out / name):  # a killed set resumes

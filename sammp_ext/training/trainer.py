@@ -28,7 +28,6 @@ import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
-from tqdm import tqdm
 
 from sammp_ext.config import Config, write_config
 from sammp_ext.data.batch import SceneBatch
@@ -36,6 +35,7 @@ from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import ConfigError, DataError, SammpError
 from sammp_ext.io import check_folder_path, folder_lock
 from sammp_ext.models import model_for
+from sammp_ext.progress import progress_bar
 from sammp_ext.runs.agreement import check_lanes, check_protocol, check_same_data, data_identity
 from sammp_ext.runs.checkpoint import (
     BEST,
@@ -444,7 +444,7 @@ class _Run:
         else:
             self.train_batches.set_epoch(self.epoch, start=self.batch_in_epoch)
         sampler, loader = self.train_batches, self.train_loader
-        bar = tqdm(
+        bar = progress_bar(
             total=sampler.total,
             initial=sampler.start,
             desc=f"epoch {self.epoch + 1}/{tc.epochs}",
@@ -466,7 +466,7 @@ class _Run:
                 window.seconds, tick = now - tick, now
                 self.epoch_totals.seconds += window.seconds
                 self.log_line(log, "step", window, None)
-                bar.set_postfix(loss=f"{window.loss:.3f}")
+                bar.set_postfix(loss=f"{window.loss:.3f}", refresh=False)
                 if self.batch_in_epoch < sampler.total:  # the epoch end checkpoints itself
                     self.save(LAST)
                 window = _Totals()

@@ -6,11 +6,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 from torch.utils.data import DataLoader
-from tqdm import tqdm
 
 from sammp_ext.config import Config
 from sammp_ext.data.batch import SceneBatch
 from sammp_ext.data.dataset import SceneDataset
+from sammp_ext.progress import progress_bar
 from sammp_ext.training.distributed import DistContext
 from sammp_ext.training.objective import batch_nll, to_device
 from sammp_ext.training.sampler import LoaderSettings, ValBatches, scene_loader
@@ -46,7 +46,9 @@ def validation_mnll(
     was_training = model.training
     model.eval()
     totals = torch.zeros(2, dtype=torch.float64, device=ctx.device)
-    bar = tqdm(loader, desc="validation", leave=False, disable=not (progress and ctx.is_main))
+    bar = progress_bar(
+        loader, desc="validation", leave=False, disable=not (progress and ctx.is_main)
+    )
     for batch in bar:
         batch = to_device(batch, ctx.device)
         nll, count = batch_nll(model, batch, sigma_min=config.model.sigma_min)

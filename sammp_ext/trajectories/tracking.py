@@ -31,9 +31,9 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from sammp_ext.errors import ConfigError, DataError
+from sammp_ext.progress import progress_bar
 from sammp_ext.trajectories.gaussians import full2, mccann, packed2
 from sammp_ext.trajectories.mixture import Mixtures, validate_mixtures
 from sammp_ext.trajectories.modes import ModeParams, mixture_terms, pair_midpoints
@@ -255,7 +255,7 @@ def track_modes_batch(
         validate_mixtures(arr[s : s + params.chunk], params.weight_tol, s).pruned(params.min_weight)
         for s in range(0, len(arr), params.chunk)
     ]
-    bar = tqdm(total=len(arr), desc="tracking", unit="agent", disable=not progress)
+    bar = progress_bar(total=len(arr), desc="tracking", unit="agent", disable=not progress)
 
     def run(mx: Mixtures) -> TrajectoryBatch:
         out = _track(mx, params)

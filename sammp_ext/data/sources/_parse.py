@@ -19,9 +19,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
-from tqdm import tqdm
 
 from sammp_ext.errors import DataError
+from sammp_ext.progress import progress_bar
 
 BLOCK_BYTES = 8 << 20  # text parsed per thread task: large enough to amortise, small for cache
 _SNIFF_BYTES = 1 << 16
@@ -169,7 +169,7 @@ def read_whitespace_rows(
     with (
         ThreadPoolExecutor(workers) as pool,
         open(path, "rb") as f,
-        tqdm(
+        progress_bar(
             total=path.stat().st_size,
             unit="B",
             unit_scale=True,

@@ -19,12 +19,12 @@ import h5py
 import numpy as np
 import scipy.io
 from scipy.io.matlab import MatReadError
-from tqdm import tqdm
 
 from sammp_ext.data.schema import FEET_TO_METRES, Recording, make_tracks_table
 from sammp_ext.data.sources._parse import check_numbers
 from sammp_ext.data.sources.ngsim import DEO_NAMES, NGSIM_HZ
 from sammp_ext.errors import DataError
+from sammp_ext.progress import progress_bar
 
 TRAJ_COLUMNS = ("dataset id", "vehicle id", "frame", "local x", "local y", "lane id")
 _KEY_BITS = 28  # vehicle ids and frames below 2**28 pack into one int64 key with the dataset
@@ -72,7 +72,7 @@ def read_deo_mat(path: str | Path, *, progress: bool = True) -> Iterator[Recordi
 def _recordings(path: str | Path, files: list[Path], progress: bool) -> Iterator[Recording]:
     trajs: list[_Traj] = []
     cells: list[_Cells] = []
-    for i, file in enumerate(tqdm(files, desc="mat files", disable=not progress)):
+    for i, file in enumerate(progress_bar(files, desc="mat files", disable=not progress)):
         file_traj, file_cells = _load(file, i)
         trajs.append(file_traj)
         cells.append(file_cells)

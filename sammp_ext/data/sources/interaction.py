@@ -39,7 +39,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
-from tqdm import tqdm
 
 from lanes import Centerline
 from lanes.errors import LaneFileError
@@ -52,6 +51,7 @@ from lanes.lanelet2 import (
 from sammp_ext.data.schema import MAX_COORDINATE_M, Recording, make_tracks_table
 from sammp_ext.data.sources._parse import UTF8_BOM, csv_header, first_uncastable, sniff
 from sammp_ext.errors import DataError
+from sammp_ext.progress import progress_bar
 
 __all__ = [
     "COLUMNS",
@@ -395,7 +395,7 @@ class InteractionReader(Iterator[Recording]):
         return {name: facts.gaps for name, facts in self.facts.items()}
 
     def _generate(self, progress: bool) -> Iterator[Recording]:
-        with tqdm(
+        with progress_bar(
             total=len(self.sources), desc="interaction", unit="file", disable=not progress
         ) as bar:
             for source in self.sources:
