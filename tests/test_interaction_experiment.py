@@ -27,6 +27,7 @@ from sammp_ext.experiments.interaction import (
     load_interaction,
     run_interaction,
     score_dataset,
+    scores_once,
     training_config,
 )
 from sammp_ext.plots.map_scene import plot_map_scene
@@ -161,6 +162,29 @@ def test_the_experiment_file_is_checked(tmp_path: Path, root: Path) -> None:
     (folder / "typo.toml").write_text('heldout = ["x"]\n' + good)
     with pytest.raises(ConfigError, match="unknown key 'heldout'"):
         load_interaction(folder / "typo.toml")
+
+
+def test_each_target_is_scored_once_and_a_new_one_alone(
+    tmp_path: Path, prepared: tuple[Config, SceneDataset]
+) -> None:
+    config, _ = prepared
+    calls: list[list[str]] = []
+
+    def compute(targets):  # type: ignore[no-untyped-def]
+        calls.append(sorted(targets))
+        return {name: {"score": len(calls)} for name in targets}
+
+    path = tmp_path / "scores" / "run.json"
+    path.parent.mkdir()
+    first = {"validation": (config, ("val",))}
+    assert scores_once(path, first, compute) == {"validation": {"score": 1}}
+    assert scores_once(path, first, compute) == {"validation": {"score": 1}}
+    both = {**first, HELD: (config, ("train", "val"))}
+    assert scores_once(path, both, compute) == {
+        "validation": {"score": 1}, HELD: {"score": 2}
+    }  # fmt: skip
+    assert calls == [["validation"], [HELD]]
+    assert json.loads(path.read_text()) == {"validation": {"score": 1}, HELD: {"score": 2}}
 
 
 @pytest.mark.slow
