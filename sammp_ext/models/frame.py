@@ -8,8 +8,10 @@ its inputs, forecasts, and rotates the mixture back into the caller's frame.
 
 The heading is the ego's displacement over its last second (``RECENT_STEPS`` steps) when that
 is at least ``MIN_RECENT_M``, else over its whole history when at least ``MIN_HISTORY_M``,
-else the sum of every vehicle's history displacement in the scene (the traffic's direction),
-else none (a scene of stopped vehicles keeps its orientation).
+else the sum of every vehicle's history displacement in the scene (the traffic's direction)
+when at least ``MIN_HISTORY_M``, else the direction of the lane segment nearest to the ego
+(the lane variant's tokens, which run the way traffic goes), else none: a scene of stopped
+vehicles without lanes keeps its orientation, and only there is the frame not equivariant.
 """
 
 from __future__ import annotations
@@ -39,15 +41,59 @@ def _span(points: torch.Tensor, valid: torch.Tensor, steps: int | None) -> torch
     return torch.where(ok, at(last) - at(first), 0.0)
 
 
-def ego_heading_rotation(hist: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """``(B, V, H, 2)`` histories, ``(B, V, H)`` validity -> ``(B, 2, 2)`` rotations ``R``
-    with ``R @ heading = (0, |heading|)``: the ego (vehicle 0) heads along +y afterwards."""
+def _last_point(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``(B, H, 2)``, ``(B, H)`` -> ``(B, 2)``: the last valid point (0 without one)."""
+    h = valid.shape[-1]
+    last = torch.where(valid, torch.arange(h, device=valid.device), -1).amax(-1)
+    point = points.gather(-2, last.clamp_min(0)[:, None, None].expand(-1, 1, 2)).squeeze(-2)
+    return torch.where((last >= 0)[:, None], point, 0.0)
+
+
+def nearest_lane_direction(
+    lanes: torch.Tensor, lane_mask: torch.Tensor, point: torch.Tensor
+) -> torch.Tensor:
+    """``(B, L, P, 2)`` lane points, ``(B, L, P)`` their validity, ``(B, 2)`` a point per
+    scene -> ``(B, 2)`` the unit direction of the lane segment (two consecutive valid points)
+    nearest to the point; 0 where a scene has no segment."""
+    b = lanes.shape[0]
+    start, end = lanes[:, :, :-1], lanes[:, :, 1:]
+    ok = lane_mask[:, :, :-1] & lane_mask[:, :, 1:]
+    step = end - start
+    length2 = (step * step).sum(-1)
+    ok = ok & (length2 > 0)
+    rel = point[:, None, None, :] - start
+    along = ((rel * step).sum(-1) / length2.clamp_min(1e-12)).clamp(0.0, 1.0)
+    gap = rel - along[..., None] * step
+    distance = torch.where(ok, (gap * gap).sum(-1), torch.inf).reshape(b, -1)
+    if distance.shape[1] == 0:
+        return point.new_zeros(b, 2)
+    nearest = distance.argmin(-1)
+    direction = step.reshape(b, -1, 2)[torch.arange(b, device=point.device), nearest]
+    found = torch.isfinite(distance.amin(-1))[:, None]
+    return torch.where(
+        found, direction / direction.norm(dim=-1, keepdim=True).clamp_min(1e-12), 0.0
+    )
+
+
+def ego_heading_rotation(
+    hist: torch.Tensor,
+    valid: torch.Tensor,
+    lanes: torch.Tensor | None = None,
+    lane_mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``(B, V, H, 2)`` histories, ``(B, V, H)`` validity (and the lane variant's ``(B, L, P,
+    2)`` lanes with their ``(B, L, P)`` validity) -> ``(B, 2, 2)`` rotations ``R`` with
+    ``R @ heading = (0, |heading|)``: the ego (vehicle 0) heads along +y afterwards."""
     recent = _span(hist[:, 0], valid[:, 0], RECENT_STEPS)
     whole = _span(hist[:, 0], valid[:, 0], None)
     scene = _span(hist, valid, None).sum(1)
     heading = torch.zeros_like(recent)
     heading[..., 1] = 1.0  # no usable heading: keep the orientation
-    fallbacks = ((scene, MIN_HISTORY_M), (whole, MIN_HISTORY_M), (recent, MIN_RECENT_M))
+    fallbacks: list[tuple[torch.Tensor, float]] = []
+    if lanes is not None and lane_mask is not None:
+        ego_now = _last_point(hist[:, 0], valid[:, 0])
+        fallbacks.append((nearest_lane_direction(lanes, lane_mask, ego_now), 0.5))
+    fallbacks += [(scene, MIN_HISTORY_M), (whole, MIN_HISTORY_M), (recent, MIN_RECENT_M)]
     for candidate, least in fallbacks:  # the last that is long enough wins
         norm = candidate.norm(dim=-1, keepdim=True)
         heading = torch.where(norm >= least, candidate / norm.clamp_min(1e-9), heading)

@@ -122,7 +122,7 @@ class ReferenceSAMMP(SceneForecaster):
         valid = hist_mask & agent_mask[..., None]
         rotation = None
         if self.frame == "ego_heading":  # turn the scene so that the ego heads along +y
-            rotation = ego_heading_rotation(hist, valid)
+            rotation = ego_heading_rotation(hist, valid, lanes, lane_mask)
             hist = rotate_points(hist, rotation)
             lanes = None if lanes is None else rotate_points(lanes, rotation)
 

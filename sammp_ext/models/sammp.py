@@ -249,7 +249,7 @@ class SAMMP(SceneForecaster):
         valid = hist_mask & agent_mask.unsqueeze(-1)
         rotation = None
         if self.frame == "ego_heading":
-            rotation = ego_heading_rotation(hist, valid)
+            rotation = ego_heading_rotation(hist, valid, lanes, lane_mask)
             hist = rotate_points(hist, rotation)
             lanes = None if lanes is None else rotate_points(lanes, rotation)
         origin = last_position(hist, valid).reshape(b * v, 2)
