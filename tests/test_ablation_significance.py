@@ -9,7 +9,7 @@ import pytest
 from scipy import stats
 
 from sammp_ext.ablation.record import RunRecord
-from sammp_ext.ablation.report import p_text, significance_table
+from sammp_ext.ablation.report import compare, p_text, significance_table
 from sammp_ext.metrics import Scores
 
 
@@ -47,6 +47,26 @@ def test_welch_over_seeds_as_scipy_and_marked_below_005() -> None:
     assert lines["lonely"].count("| -") == 2  # one seed: no test
     assert p_far < 0.05 < p_near
     assert "variant - base" in table.splitlines()[0]
+
+
+def test_the_p_value_is_welchs_not_students() -> None:
+    """Three close seeds against six spread ones: Student's pooled variance gives p 0.27,
+    Welch's 0.14; ``compare`` gives scipy's Welch p to rounding (1e-12 relative: the same
+    formula in double precision) and the difference of the seed means."""
+    base = [2.0, 2.02, 1.98]
+    wide = [2.6, 1.4, 3.1, 1.9, 2.9, 3.3]
+    records = [_record("base", s, v, v) for s, v in enumerate(base)]
+    records += [_record("wide", s, v, v) for s, v in enumerate(wide)]
+    welch = stats.ttest_ind(wide, base, equal_var=False).pvalue
+    student = stats.ttest_ind(wide, base, equal_var=True).pvalue
+    assert abs(welch - student) > 0.1  # the two tests differ clearly on these samples
+    (cell,) = compare(records, "base", "wide", "mnll", (5.0,))
+    assert cell is not None
+    assert cell.p == pytest.approx(welch, rel=1e-12)
+    assert cell.difference == pytest.approx(np.mean(wide) - np.mean(base), rel=1e-12)
+    assert not cell.significant
+    table = significance_table(records, ["base", "wide"], (5.0,))
+    assert f"({p_text(welch)})" in table and p_text(welch) != p_text(student)
 
 
 @pytest.mark.parametrize("level", [0.001])

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sammp_ext.baselines.cv_kalman import fit_cv_kalman
 from sammp_ext.config import LanesConfig, ScenesConfig
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.data.prepare import prepare
@@ -42,9 +43,26 @@ def test_the_fit_does_not_depend_on_the_cache_order(caches: tuple[Path, Path]) -
     b = fit_baseline(ba, max_samples=small, progress=False)
     np.testing.assert_allclose(a.q, b.q, rtol=1e-12)
     np.testing.assert_allclose(a.r, b.r, rtol=1e-12)
-    # the whole split gives a fit close to the drawn one: the draw is representative
+    # the whole split gives a fit close to the drawn one: the draw is representative. The
+    # oracle of "close": the spread of fits on other uniform draws of `small` agents of the
+    # split (numpy's generator, not the scene hashes); the drawn fit must lie within 4 of
+    # their standard deviations of the whole split's (r along x: about 2% of it), plus 0.1%
+    # for L-BFGS-B's own tolerance where a noise sits at its bound (q, and r along y)
     full = fit_baseline(ab, max_samples=total, progress=False)
-    np.testing.assert_allclose(a.r, full.r, rtol=0.5)
+    batch = dataset.__getitems__(np.arange(len(dataset)))
+    real = batch.agent_mask.numpy()
+    agents = [getattr(batch, k).numpy()[real] for k in ("hist", "hist_mask", "fut", "fut_mask")]
+    dt = 1.0 / dataset.scenes_config.rate_hz
+    draws = [fit_cv_kalman(*agents, dt=dt, max_samples=small, seed=10 + k) for k in range(6)]
+    for name in ("q", "r"):
+        spread = np.std([getattr(d, name) for d in draws], axis=0, ddof=1)
+        got, whole = np.array(getattr(a, name)), np.array(getattr(full, name))
+        assert np.all(np.abs(got - whole) <= 4 * spread + 1e-3 * whole), (name, got, whole)
+    assert np.std([d.r[0] for d in draws], ddof=1) < 0.05 * full.r[0]  # the bound is tight
+    # the truth: both roads' lateral positions carry N(0, 0.2 m) noise (synthetic_tracks),
+    # so r along x is 0.04 m^2; the fit finds it within 5% (the draws' spread is about 2%)
+    assert a.r[0] == pytest.approx(0.2**2, rel=0.05)
+    assert full.r[0] == pytest.approx(0.2**2, rel=0.05)
 
 
 def test_the_draw_covers_both_recordings_uniformly(caches: tuple[Path, Path]) -> None:

@@ -104,6 +104,27 @@ def test_ego_heading_rotation_turns_the_egos_heading_to_plus_y_with_its_fallback
     torch.testing.assert_close(rotation[0] @ heading, torch.tensor([0.0, heading.norm()]).double())
 
 
+@pytest.mark.parametrize("moved", [0.99, 1.0, 1.01])
+def test_the_last_second_heading_needs_at_least_1_m(moved: float) -> None:
+    """The ego drives 20 m along +y, stops a step, then moves ``moved`` m along +x in its
+    last four steps (its last second holds no other motion). From 1 m on (``>=``) the last
+    second's heading (+x) wins: a quarter turn; below, the whole history's (moved, 20)."""
+    h = 16
+    ego = torch.zeros(h, 2, dtype=torch.float64)
+    ego[:11, 1] = torch.linspace(-20.0, 0.0, 11, dtype=torch.float64)  # points 0 .. 10
+    ego[12:, 0] = moved * torch.arange(1, 5, dtype=torch.float64) / 4  # points 12 .. 15
+    hist = torch.zeros(1, 2, h, 2, dtype=torch.float64)
+    hist[0, 0] = ego
+    hist[0, 1, :, 1] = 5.0  # a stopped neighbour
+    rotation = ego_heading_rotation(hist, torch.ones(1, 2, h, dtype=torch.bool))[0]
+    if moved >= 1.0:
+        expected = [[0.0, -1.0], [1.0, 0.0]]
+    else:
+        ux, uy = moved / math.hypot(moved, 20.0), 20.0 / math.hypot(moved, 20.0)
+        expected = [[uy, -ux], [ux, uy]]
+    torch.testing.assert_close(rotation, torch.tensor(expected, dtype=torch.float64))
+
+
 def test_rotated_mixture_has_the_density_of_the_rotated_gaussians() -> None:
     """Oracle: scipy's density of ``N(R mu, R S R^T)`` at ``R x`` equals the original's at x."""
     g = torch.Generator().manual_seed(4)

@@ -106,17 +106,20 @@ def test_no_smoothing_and_gaps() -> None:
 
 
 def test_headways_two_vehicles_one_lane() -> None:
+    """The follower drives at 10 m/s, its leader at 12 m/s from 25 m ahead: at frame f the
+    gap is 25 + 0.2 f m and the time headway divides it by the follower's 10 m/s (by the
+    leader's 12 m/s it would be 1/6 smaller)."""
     f = np.arange(60)
     t = f / HZ
     follower = vehicle(1, f, 1.85, 100.0 + 10.0 * t, 1)
-    leader = vehicle(2, f, 1.85, 125.0 + 10.0 * t, 1)
+    leader = vehicle(2, f, 1.85, 125.0 + 12.0 * t, 1)
     beside = vehicle(3, f, 5.55, 110.0 + 10.0 * t, 2)  # other lane: nobody's leader
     stats = traffic_stats([recording([follower, leader, beside])])
     d = stats.distributions
-    assert len(d["space_headway"]) == 60  # the follower at every frame
-    np.testing.assert_allclose(d["space_headway"], 25.0, atol=1e-9)
-    assert len(d["time_headway"]) == 60 - 2 * (HALF + 1)  # where its speed is known
-    np.testing.assert_allclose(d["time_headway"], 2.5, atol=1e-9)
+    assert len(d["space_headway"]) == 60  # the follower at every frame, in frame order
+    np.testing.assert_allclose(d["space_headway"], 25.0 + 0.2 * f, atol=1e-9)
+    known = f[HALF + 1 : 60 - (HALF + 1)]  # where the follower's speed is known
+    np.testing.assert_allclose(d["time_headway"], 2.5 + 0.02 * known, atol=1e-9)
 
 
 def test_time_headway_needs_moving_follower() -> None:
@@ -308,7 +311,16 @@ def test_cli_json_and_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     written = json.loads((out / "stats.json").read_text())
     assert written["against"]["scalars"]["vehicles"] == 6
     assert set(written["comparison"]) == set(DISTRIBUTIONS) | set(SCALARS)
-    assert 0.0 <= written["comparison"]["speed"]["ks"] <= 1.0
+    # the KS distance of the file is scipy's on the two speed samples, the second thinned
+    # to one vehicle in 2 (seed 0, as the command's default): a thinned sample differs
+    data = load_recordings_for_stats(csv, source="tracks")
+    ref = ks_2samp(
+        traffic_stats(data).distributions["speed"],
+        traffic_stats(data, thin=2).distributions["speed"],
+    )
+    assert ref.statistic > 0.01
+    assert written["comparison"]["speed"]["ks"] == pytest.approx(ref.statistic, rel=1e-12)
+    assert written["comparison"]["speed"]["p"] == pytest.approx(ref.pvalue, rel=1e-9)
     assert (out / "stats.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary file left"
     assert main([*base, "--against", str(csv), "--json"]) == 0
@@ -381,7 +393,26 @@ def test_real_us101_subset(shared_data: Path) -> None:
         pytest.skip(f"{path} not found (the shared US-101 subset)")
     stats = traffic_stats(load_recordings_for_stats(path, source="tracks"), name="us101")
     assert stats.scalars["rows"] == 214_267 and stats.scalars["vehicles"] == 370
-    np.testing.assert_allclose(stats.percentiles("speed"), (4.4, 10.9, 16.9), atol=0.7)
+    # oracle: the module doc's speed written again, one gap-free run of one vehicle at a
+    # time: an 11-frame moving average of x and y (np.convolve), central differences over
+    # 2 dt, only where the whole stencil lies in the run. The same arithmetic in another
+    # order: equal to rounding (1e-9 m/s)
+    rec = np.loadtxt(path, delimiter=",", skiprows=1, usecols=0, dtype=str)
+    frame, vid, x, y = np.loadtxt(path, delimiter=",", skiprows=1, usecols=(1, 2, 3, 4)).T
+    order = np.lexsort((frame, vid, np.unique(rec, return_inverse=True)[1]))
+    frame, vid, x, y = frame[order], vid[order], x[order], y[order]
+    cut = np.flatnonzero((np.diff(vid) != 0) | (np.diff(frame) != 1)) + 1
+    window = np.ones(2 * HALF + 1) / (2 * HALF + 1)
+    speeds = []
+    for rx, ry in zip(np.split(x, cut), np.split(y, cut), strict=True):
+        if len(rx) < 2 * HALF + 3:  # too short for one speed
+            continue
+        sx, sy = np.convolve(rx, window, "valid"), np.convolve(ry, window, "valid")
+        speeds.append(np.hypot(sx[2:] - sx[:-2], sy[2:] - sy[:-2]) * HZ / 2)
+    oracle = np.concatenate(speeds)
+    np.testing.assert_allclose(np.sort(stats.distributions["speed"]), np.sort(oracle), atol=1e-9)
+    # the README's figures (another speed estimate, given to one decimal): within 0.15 m/s
+    np.testing.assert_allclose(stats.percentiles("speed"), (4.4, 10.9, 16.9), atol=0.15)
     p10, p50, p90 = stats.percentiles("acceleration")
     assert -2.0 < p10 < -0.5 and abs(p50) < 0.2 and 0.5 < p90 < 2.0
     assert 0.1 < stats.scalars["share_below_5_ms"] < 0.2

@@ -28,6 +28,11 @@ def test_prune_zeroes_light_components_and_renormalises() -> None:
     out = prune_weights(weights, 0.01)
     np.testing.assert_allclose(out[0], [0.6 / 0.995, 0.395 / 0.995, 0.0])
     np.testing.assert_allclose(out[1], [0.4, 0.35, 0.25])
+    # a weight equal to the threshold is kept though it is not the heaviest
+    np.testing.assert_allclose(prune_weights(np.array([0.25, 0.5, 0.25]), 0.25), [0.25, 0.5, 0.25])
+    np.testing.assert_allclose(
+        prune_weights(np.array([0.5, 0.25, 0.125, 0.125]), 0.25), [2 / 3, 1 / 3, 0.0, 0.0]
+    )
     # every component below the threshold: the heaviest stays, alone
     np.testing.assert_allclose(prune_weights(weights, 0.9)[1], [1.0, 0.0, 0.0])
     # validated mixtures: the same weights, the means and covariances untouched
