@@ -1,6 +1,8 @@
 """The ``sammp-ext`` command line: argument parsing only, each subcommand one call into the API.
 
 Heavy modules (torch, SUMO) are imported inside the subcommands so that ``--help`` is fast.
+Every output option is added with ``_add_out`` and checked by ``main`` (``check_outputs``,
+through ``sammp_ext.io.check_output``) before its subcommand does any work.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
 from sammp_ext.errors import SammpError
+from sammp_ext.io import check_output  # light: no numpy
 
 if TYPE_CHECKING:
     from sammp_ext.config import Config
@@ -72,6 +75,42 @@ def _add_set_arg(p: argparse.ArgumentParser) -> None:
         metavar="SECTION.KEY=VALUE",
         help="override one config key (repeatable), e.g. --set scenes.sample_stride=5",
     )
+
+
+class Output(typing.NamedTuple):
+    """An output option of a subcommand: checked by ``main`` before the subcommand runs."""
+
+    option: str  # "--out"
+    dest: str  # its attribute of the parsed arguments
+    folder: bool  # an output folder (else a file)
+    read_with: str | None  # a flag with which the option names an input instead (--verify)
+
+
+def _add_out(
+    p: argparse.ArgumentParser,
+    help: str,
+    *,
+    folder: bool,
+    required: bool = False,
+    default: Path | None = None,
+    read_with: str | None = None,
+) -> None:
+    """``--out``, declared as an output of ``p``: every output option is added here, so that
+    ``main`` checks each one (``check_outputs``) before any work is done."""
+    p.add_argument("--out", type=Path, required=required, default=default, help=help)
+    declared = p.get_default("outputs") or ()
+    p.set_defaults(outputs=(*declared, Output("--out", "out", folder, read_with)))
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """The one check of a command's output options (``sammp_ext.io.check_output``): each can
+    be written, else a ``SammpError`` naming the option, the path and why. Outputs that come
+    from a config or experiment file when the option is not given are checked by the
+    subcommand with the same function, once it has read the file."""
+    for output in getattr(args, "outputs", ()):
+        value = getattr(args, output.dest)
+        if value is not None and not (output.read_with and getattr(args, output.read_with)):
+            check_output(value, output.option, folder=output.folder)
 
 
 def _add_config_args(p: argparse.ArgumentParser, *, required: bool = False) -> None:
@@ -161,6 +200,8 @@ def _prepare(args: argparse.Namespace) -> int:
             "data.units": args.units,
         },
     )
+    if args.out is None:
+        check_output(config.data.cache, "data.cache", folder=True)
     given = [f for f, v in (("--hz", args.hz), ("--units", args.units)) if v is not None]
     if given and config.data.source != "tracks":
         raise SammpError(
@@ -183,7 +224,13 @@ def _stats(args: argparse.Namespace) -> int:
     from sammp_ext.stats.report import run_stats
 
     config = _config_from_args(
-        args, **{"data.source": args.source, "data.hz": args.hz, "data.units": args.units}
+        args,
+        **{
+            "data.source": args.source,
+            "data.hz": args.hz,
+            "data.units": args.units,
+            "lanes.lane_width_m": args.lane_width,
+        },
     )
     result = run_stats(
         config,
@@ -194,6 +241,9 @@ def _stats(args: argparse.Namespace) -> int:
         against_thin=args.against_thin,
         lane_source=args.lanes,
         band_origin=args.band_origin,
+        against_lane_source=args.against_lanes,
+        against_band_origin=args.against_band_origin,
+        against_lane_width_m=args.against_lane_width,
         seed=args.seed,
         out=args.out,
     )
@@ -212,6 +262,8 @@ def _train(args: argparse.Namespace) -> int:
 
     init = [] if args.init is None else [("train.init", str(args.init))]
     config = load_config(args.config, [*args.overrides, *init])
+    if args.out is None:
+        check_output(Path(config.train.out) / config.name, "train.out", folder=True)
     result = train(
         config,
         data=args.data,
@@ -301,6 +353,8 @@ def _ablate(args: argparse.Namespace) -> int:
     from sammp_ext.ablation import load_ablation, run_ablation
 
     ablation = load_ablation(args.file, args.overrides)
+    if args.out is None:
+        check_output(ablation.default_out, "--out (default)", folder=True)
     result = run_ablation(
         ablation, out=args.out, jobs=args.jobs, progress=not args.quiet, backend=args.backend
     )
@@ -311,7 +365,9 @@ def _ablate(args: argparse.Namespace) -> int:
 def _transfer(args: argparse.Namespace) -> int:
     from sammp_ext.experiments.transfer import load_transfer, run_transfer
 
-    result = run_transfer(load_transfer(args.file), jobs=args.jobs, progress=not args.quiet)
+    experiment = load_transfer(args.file)
+    check_output(experiment.out, f"{args.file}: out", folder=True)
+    result = run_transfer(experiment, jobs=args.jobs, progress=not args.quiet)
     print(result.table)
     print("\nwrote " + ", ".join(str(p) for p in result.files))
     return 0
@@ -321,6 +377,7 @@ def _interaction(args: argparse.Namespace) -> int:
     from sammp_ext.experiments.interaction import load_interaction, run_interaction
 
     experiment = load_interaction(args.file)
+    check_output(experiment.out, f"{args.file}: out", folder=True)
     result = run_interaction(experiment, jobs=args.jobs, progress=not args.quiet)
     print(result.table)
     print("\nwrote " + ", ".join(str(p) for p in result.files))
@@ -425,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seconds", type=POSITIVE_NUMBER, default=None, help="simulated seconds recorded"
     )
     p.add_argument("--seed", type=NON_NEGATIVE_INT, default=None)
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    _add_out(p, "output folder", folder=True, required=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
     p.set_defaults(handler=_simulate)
@@ -443,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--trials", type=AT_LEAST_ONE, required=True, help="completed trials wanted (>= 1)"
     )
-    p.add_argument("--out", type=Path, required=True, help="calibrated config file (.toml)")
+    _add_out(p, "calibrated config file (.toml)", folder=False, required=True)
     p.add_argument(
         "--thin",
         type=AT_LEAST_ONE,
@@ -476,7 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("prepare", help="raw data -> parquet scene cache")
     p.add_argument("--source", choices=_choices("data.source"), default=None)
     p.add_argument("--raw", type=Path, default=None, help="raw file or folder")
-    p.add_argument("--out", type=Path, default=None, help="cache folder")
+    _add_out(p, "cache folder (with --verify: the cache checked)", folder=True, read_with="verify")
     p.add_argument("--lanes-dir", type=Path, default=None, help="NGSIM CAD lane files folder")
     p.add_argument(
         "--hz",
@@ -517,15 +574,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--thin", type=AT_LEAST_ONE, default=1, help="keep one vehicle of DATA in THIN")
     p.add_argument("--against-thin", type=AT_LEAST_ONE, default=1, help="keep one of OTHER in THIN")
     p.add_argument("--seed", type=NON_NEGATIVE_INT, default=0, help="seed of the thinning")
-    p.add_argument("--lanes", choices=["auto", "data", "bands"], default="auto", help="lane ids")
+    lane_sources = ["auto", "data", "bands"]
+    p.add_argument("--lanes", choices=lane_sources, default="auto", help="lane ids of DATA")
+    p.add_argument(
+        "--against-lanes", choices=lane_sources, default=None, help="of OTHER (default: --lanes)"
+    )
+    p.add_argument(
+        "--lane-width",
+        type=POSITIVE_NUMBER,
+        default=None,
+        metavar="METRES",
+        help="band width of DATA (lanes.lane_width_m, default 3.7)",
+    )
+    p.add_argument(
+        "--against-lane-width",
+        type=POSITIVE_NUMBER,
+        default=None,
+        metavar="METRES",
+        help="band width of OTHER (default: DATA's)",
+    )
     p.add_argument(
         "--band-origin",
         default="min",
         metavar="min|fit|METRES",
-        help="left border of band 1 (width lanes.lane_width_m): smallest x, fitted, or given",
+        help="left border of DATA's band 1: smallest x, fitted, or given",
+    )
+    p.add_argument(
+        "--against-band-origin",
+        default=None,
+        metavar="min|fit|METRES",
+        help="left border of OTHER's band 1 (default: --band-origin)",
     )
     p.add_argument("--json", action="store_true", help="print JSON instead of the tables")
-    p.add_argument("--out", type=Path, default=None, help="write stats.json, .md, .png here")
+    _add_out(p, "write stats.json, .md, .png here", folder=True)
     _add_config_args(p)
     p.set_defaults(handler=_stats)
 
@@ -533,7 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_lanes_arg(p)
     p.add_argument("config", type=Path, help="TOML config, e.g. configs/tiny.toml")
     p.add_argument("--data", type=Path, default=None, help="scene cache (default: data.cache)")
-    p.add_argument("--out", type=Path, default=None, help="run folder (default: train.out/NAME)")
+    _add_out(p, "run folder (default: train.out/NAME)", folder=True)
     p.add_argument("--resume", action="store_true", help="continue from the run's last.pt")
     p.add_argument(
         "--init",
@@ -593,7 +674,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", type=Path, help="run folder or checkpoint file")
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
-    p.add_argument("--out", type=Path, required=True, help="output .parquet file")
+    _add_out(p, "output .parquet file", folder=False, required=True)
     p.add_argument("--batch-size", type=AT_LEAST_ONE, default=256)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda ...")
     _add_threads_arg(p)
@@ -616,13 +697,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--steps", type=AT_LEAST_ONE, nargs="*", default=None, help="forecast steps shown"
     )
     p.add_argument("--device", default="cpu")
-    p.add_argument("--out", type=Path, required=True, help="output .png")
+    _add_out(p, "output .png", folder=False, required=True)
     p.set_defaults(handler=_plot)
 
     p = sub.add_parser("predict", help="forecast the vehicles of a tracks file")
     p.add_argument("run", type=Path, help="run folder or checkpoint file")
     p.add_argument("--tracks", type=Path, required=True, help="tracks file (CSV or parquet)")
-    p.add_argument("--out", type=Path, required=True, help="output .parquet")
+    _add_out(p, "output .parquet", folder=False, required=True)
     p.add_argument("--hz", type=POSITIVE_NUMBER, default=10.0, help="frame rate of the tracks file")
     p.add_argument("--units", choices=_choices("data.units"), default="m")
     p.add_argument(
@@ -649,7 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="local",
         help="local: processes on this machine; ray: Ray tasks (RAY_ADDRESS: a cluster)",
     )
-    p.add_argument("--out", type=Path, default=None, help="default runs/ablations/NAME")
+    _add_out(p, "experiment folder (default runs/ablations/NAME)", folder=True)
     _add_set_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_ablate)
@@ -673,7 +754,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=DEMO_HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
+    _add_out(p, "output folder", folder=True, default=Path("demo-out"))
     p.add_argument(
         "--jobs",
         type=AT_LEAST_ONE,
@@ -685,7 +766,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_demo)
 
     p = sub.add_parser("config-reference", help="print the configuration reference (markdown)")
-    p.add_argument("--out", type=Path, default=None, help="write it to this file")
+    _add_out(p, "write it to this file", folder=False)
     p.set_defaults(handler=_config_reference)
     return parser
 
@@ -693,6 +774,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_outputs(args)
         return cast(int, args.handler(args))
     except SammpError as exc:
         print(f"sammp-ext {args.command}: error: {exc}", file=sys.stderr)

@@ -1,5 +1,5 @@
 """File helpers: atomic writes (the library's only ones), the freshness test of the jobs that
-reuse what is done, folder checks and folder locks."""
+reuse what is done, folder checks, the check of a command's outputs and folder locks."""
 
 from __future__ import annotations
 
@@ -64,6 +64,40 @@ def check_folder_path(folder: str | Path, what: str) -> Path:
             where = "is a file" if path == folder else f"lies under the file {path}"
             raise SammpError(f"{folder}: {where}; expected {what} (a folder)")
     return folder
+
+
+def check_output(path: str | Path, option: str, *, folder: bool) -> Path:
+    """``path`` as a ``Path`` if a job can write it: an output ``folder`` (else a file) that
+    can be created, or already is one, where this process may write. Checked before any work
+    (the command line checks every output option with it); a ``SammpError`` otherwise, one
+    line naming ``option``, the path and why. Nothing is left behind: writability is tried
+    with a temporary file, removed at once, in the output folder when it exists, else in the
+    nearest existing folder above it (where the folders to create would go)."""
+    path = Path(path)
+    what = "an output folder" if folder else "an output file"
+
+    def refuse(why: str) -> SammpError:
+        return SammpError(f"{option} {path}: {why}; expected {what} in a folder you can write")
+
+    try:
+        if path.exists():
+            if folder and not path.is_dir():
+                raise refuse("is a file")
+            if not folder and path.is_dir():
+                raise refuse("is a folder")
+        above = (path, *path.parents) if folder else path.parents
+        nearest = next((p for p in above if p.exists()), Path("."))
+    except OSError as exc:  # a folder above that may not be searched
+        raise refuse(f"cannot be reached ({exc.strerror or exc})") from None
+    if not nearest.is_dir():
+        raise refuse(f"lies under the file {nearest}")
+    try:
+        fd, name = tempfile.mkstemp(prefix=".sammp-write-check.", dir=nearest)
+    except OSError as exc:
+        raise refuse(f"cannot create a file in {nearest} ({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(name)
+    return path
 
 
 def lock_path(folder: str | Path) -> Path:

@@ -20,7 +20,7 @@ import numpy as np
 
 from sammp_ext.config import Config, write_config
 from sammp_ext.errors import ConfigError
-from sammp_ext.io import atomic_write_text
+from sammp_ext.io import atomic_write_text, check_output
 from sammp_ext.stats.compare import compare_stats
 from sammp_ext.stats.load import load_recordings_for_stats
 from sammp_ext.stats.traffic import (
@@ -131,7 +131,10 @@ def stats_table(
     def pct(stats: TrafficStats, name: str) -> str:
         return " / ".join(_fmt(v) for v in stats.percentiles(name))
 
-    lines = [f"DATA: {data.name}" + ("" if against is None else f"; OTHER: {against.name}"), ""]
+    lines = [f"DATA: {data.name}" + ("" if against is None else f"; OTHER: {against.name}")]
+    if against is not None and _lanes(data) != _lanes(against):
+        lines.append(f"lanes: DATA {_lanes(data)}; OTHER {_lanes(against)}")
+    lines.append("")
     if against is None:
         lines += ["| statistic | unit | n | p10 / p50 / p90 |", "|---|---|---:|---:|"]
     else:
@@ -167,6 +170,14 @@ def stats_table(
     return "\n".join(lines)
 
 
+def _lanes(stats: TrafficStats) -> str:
+    """A dataset's lane settings, as the table names them: "auto, 3.7 m bands from min"."""
+    params = stats.params
+    origin = params["band_origin"]
+    where = origin if isinstance(origin, str) else f"{origin:g} m"
+    return f"{params['lane_source']}, {params['lane_width_m']:g} m bands from {where}"
+
+
 def parse_band_origin(value: float | str) -> float | str:
     """``"min"``, ``"fit"`` or a number of metres (also given as text, as on the command
     line); a ``ConfigError`` otherwise."""
@@ -193,16 +204,36 @@ def run_stats(
     against_thin: int = 1,
     lane_source: str = "auto",
     band_origin: float | str = "min",
+    lane_width_m: float | None = None,
+    against_lane_source: str | None = None,
+    against_band_origin: float | str | None = None,
+    against_lane_width_m: float | None = None,
     seed: int = 0,
     out: str | Path | None = None,
 ) -> StatsResult:
     """Statistics of ``data`` (and ``against``, compared) read with ``config``'s ``[data]``
-    section (``against_source`` replaces ``data.source`` for ``against``), bands of
-    ``config.lanes.lane_width_m``; with ``out`` the files of the module doc."""
+    section (``against_source`` replaces ``data.source`` for ``against``); with ``out`` the
+    files of the module doc.
+
+    Each dataset has its own lane settings: ``data``'s are ``lane_source``, ``band_origin``
+    and ``lane_width_m`` (default ``config.lanes.lane_width_m``), ``against``'s the
+    ``against_`` ones, each defaulting to ``data``'s (two roads with lanes of different
+    widths are compared with bands of each one's width)."""
+    if out is not None:
+        check_output(out, "--out", folder=True)  # before the statistics are computed
+    width = config.lanes.lane_width_m if lane_width_m is None else lane_width_m
     options: dict[str, Any] = {
         "lane_source": lane_source,
         "band_origin": parse_band_origin(band_origin),
-        "lane_width_m": config.lanes.lane_width_m,
+        "lane_width_m": width,
+        "seed": seed,
+    }
+    other: dict[str, Any] = {
+        "lane_source": lane_source if against_lane_source is None else against_lane_source,
+        "band_origin": options["band_origin"]
+        if against_band_origin is None
+        else parse_band_origin(against_band_origin),
+        "lane_width_m": width if against_lane_width_m is None else against_lane_width_m,
         "seed": seed,
     }
     a = traffic_stats(
@@ -211,14 +242,12 @@ def run_stats(
     b = comparison = None
     if against is not None:
         recordings = load_recordings_for_stats(against, config=config, source=against_source)
-        b = traffic_stats(recordings, thin=against_thin, name=str(against), **options)
+        b = traffic_stats(recordings, thin=against_thin, name=str(against), **other)
         comparison = compare_stats(a, b)
     result = StatsResult(a, b, comparison)
     if out is None:
         return result
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder; expected an output folder")
     from sammp_ext.stats.figure import plot_stats
 
     files = [out / JSON_FILE, out / TABLE_FILE, out / FIGURE_FILE]
