@@ -18,6 +18,7 @@ line each.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import math
 import tokenize
@@ -257,11 +258,73 @@ class LanesConfig(_Checked):
     )  # a window within this of a nearer one at every point is dropped (0 = keep all) [m]
 
 
+# What a scenario's name gives besides its road (the function of that name in
+# sammp_ext.simulation.scenarios): its drivers, demand and traffic-state grid, as the
+# [simulation] values they are. A SimulationConfig of that scenario takes them for every key it
+# is not given (by a config file or one it includes, --set, a command-line flag or a keyword),
+# and SimulationConfig's defaults for the rest; a name without an entry is its road with those
+# defaults (SUMO's generic drivers, uncalibrated). docs/sumo.md, "What a scenario name gives".
+# us101: the calibration of configs/calibrated/us101.toml at the grid of 3 demand x 3
+# bottleneck levels of configs/us101_traffic.toml (tests/test_scenario_definitions.py holds
+# them equal).
+SCENARIO_DEFAULTS: dict[ScenarioName, dict[str, Any]] = {
+    "us101": {
+        "warmup_s": 240.0,
+        "demand_veh_h_lane": 2141.8549,
+        "ramp_demand_veh_h": 1194.3809,
+        "truck_fraction": 0.08,
+        "speed_factor_dev": 0.2864,
+        "speed_factor_mean": 0.8635,
+        "car_follow_model": "IDM",
+        "sigma": 0.1237,
+        "tau": 1.023,
+        "accel": 1.7269,
+        "decel": 5.2058,
+        "bottleneck_speed_m_s": 18.0677,
+        "lane_change_duration_s": 5.7951,
+        "lc_strategic": 3.4151,
+        "lc_cooperative": 0.8421,
+        "lc_speed_gain": 0.2636,
+        "position_noise_m": 0.0646,
+        "demand_levels": (0.6, 1.0, 1.3),
+        "bottleneck_levels": (1.0, 0.6, 0.4),
+    },
+}
+_C = TypeVar("_C")
+
+
+def _scenario_defaults(cls: type[_C]) -> type[_C]:
+    """``cls`` (SimulationConfig) built with its scenario's ``SCENARIO_DEFAULTS`` beneath the
+    keys it is given, however it is built. ``dataclasses.replace`` passes every key, so a copy
+    keeps its values."""
+    init: Any = cls.__init__
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    names = tuple(f.name for f in fields)
+    default = next(f.default for f in fields if f.name == "scenario")
+
+    @functools.wraps(init)
+    def __init__(self: Any, *args: Any, **given: Any) -> None:
+        if len(args) > len(names):
+            raise TypeError(f"{cls.__name__}() takes {len(names)} arguments, got {len(args)}")
+        for name, value in zip(names, args, strict=False):  # positional, as the dataclass's
+            if name in given:
+                raise TypeError(f"{cls.__name__}() got multiple values for {name!r}")
+            given[name] = value
+        named = SCENARIO_DEFAULTS.get(given.get("scenario", default), {})
+        init(self, **{**named, **given})
+
+    setattr(cls, "__init__", __init__)  # noqa: B010 (mypy refuses assigning a method)
+    return cls
+
+
+@_scenario_defaults
 @dataclass(frozen=True)
 class SimulationConfig(_Checked):
     """A SUMO scenario: `sammp-ext simulate` and `make demo` read this section."""
 
-    scenario: ScenarioName = "ngsim-like"  # built-in scenario
+    scenario: ScenarioName = field(
+        default="ngsim-like"
+    )  # built-in scenario; us101 gives its calibrated values to keys left out (docs/sumo.md)
     seconds: float = key(600.0, range=POSITIVE)  # simulated time after warm-up [s]
     warmup_s: float = key(60.0, range=NON_NEGATIVE)  # time simulated before recording starts [s]
     seed: int = key(

@@ -40,6 +40,8 @@ BASE = SimulationConfig(
     demand_veh_h_lane=1500.0,
     ramp_demand_veh_h=600.0,
     bottleneck_speed_m_s=10.0,
+    demand_levels=(),  # one traffic state, not the grid the name us101 gives
+    bottleneck_levels=(),
 )
 
 

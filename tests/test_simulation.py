@@ -197,3 +197,11 @@ def test_failing_sumo_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.Monke
     with pytest.raises(SumoError, match=r"sumo failed .*exit 1.*sumo\.log"):
         simulate(_config("curve"), tmp_path, progress=False)
     assert not (tmp_path / "fcd.parquet").exists() and not (tmp_path / "simulation.json").exists()
+
+
+def test_a_run_that_records_no_vehicle_counts_zero_rows(tmp_path: Path) -> None:
+    """0.1 s without a warm-up: SUMO writes an FCD file without vehicle columns."""
+    config = SimulationConfig(scenario="curve", seconds=0.1, warmup_s=0.0)
+    result = simulate(config, tmp_path / "empty", progress=False)
+    assert (result.rows, result.vehicles) == (0, 0)
+    assert json.loads(result.info_file.read_text())["counts"] == {"rows": 0, "vehicles": 0}

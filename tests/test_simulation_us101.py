@@ -37,6 +37,7 @@ skip_without_sumo()
 
 
 def _config(**kw: object) -> SimulationConfig:
+    """The us101 scenario (its calibrated drivers) with its own demand and bottleneck, one run."""
     base = SimulationConfig(
         scenario="us101",
         seconds=40.0,
@@ -45,6 +46,9 @@ def _config(**kw: object) -> SimulationConfig:
         demand_veh_h_lane=1600.0,
         ramp_demand_veh_h=900.0,
         bottleneck_speed_m_s=8.0,
+        position_noise_m=0.0,  # true positions: the geometry is the oracle
+        demand_levels=(),
+        bottleneck_levels=(),
     )
     return dataclasses.replace(base, **kw)  # type: ignore[arg-type]
 
@@ -99,7 +103,7 @@ def test_car_following_parameters_reach_the_routes() -> None:
     assert float(types["car"]["accel"]) == 1.7 and float(types["car"]["decel"]) == 3.2
     assert float(types["truck"]["accel"]) == 1.1  # trucks keep their own limits
     sf = _config(speed_factor_mean=0.9, speed_factor_dev=0.1)
-    assert types["car"]["speedFactor"] == "normc(1,0.1,0.2,2)"
+    assert types["car"]["speedFactor"] == "normc(0.8635,0.2864,0.2,2)"  # us101's calibrated
     root = routes_xml(us101(), sf)
     assert next(root.iter("vType")).get("speedFactor") == "normc(0.9,0.1,0.2,2)"
 

@@ -16,6 +16,10 @@ The study lives in a journal file beside the output (``FILE.study.log``): a cali
 killed mid-way resumes from it, and the TOML is written (atomically) only at the end.
 Every trial uses the same SUMO seed (common random numbers), so scores differ by the
 parameters, not by the draw.
+
+The keys not searched come from the base, the config's ``[simulation]``: for ``--scenario
+us101`` without a config, what that name gives (``SCENARIO_DEFAULTS``: the 240 s warm-up and
+the truck share of the calibrated scenario), as one traffic state (``calibration_base``).
 """
 
 from __future__ import annotations
@@ -153,6 +157,10 @@ def calibrate(
     against ``real`` (a ``TrafficStats``); write the best as a config file ``out`` (TOML:
     ``[data]`` source sumo and the ``[simulation]`` section) and return it.
 
+    A calibration fits one traffic state, the base's: its ``demand_levels`` and
+    ``bottleneck_levels`` (the grid that a scenario's name may give, e.g. ``us101``'s) are
+    dropped, and the file written has none (``calibration_base``).
+
     ``thin`` keeps one simulated vehicle in ``thin`` before the statistics (the real data
     may hold a sample of the vehicles: headways and scenes are then compared like for
     like). A rerun with the same ``out`` resumes the study (same base and real data only).
@@ -174,6 +182,7 @@ def calibrate(
         raise ConfigError(f"calibrate: repeats must be an integer >= 1, got {repeats!r}")
     if jobs < 1:
         raise ConfigError(f"calibrate: jobs must be >= 1, got {jobs!r}")
+    base = calibration_base(base)
     space = search_space(base)
     out = Path(out)
     if out.is_dir():
@@ -276,6 +285,12 @@ def calibrate(
     )
     atomic_write_text(out, calibrated_toml(result, real_name=real.name, thin=thin, repeats=repeats))
     return result
+
+
+def calibration_base(base: SimulationConfig) -> SimulationConfig:
+    """``base`` as one traffic state: without the grid of demand and bottleneck levels (the
+    real data are one state; a scenario's grid multiplies the state calibrated)."""
+    return dataclasses.replace(base, demand_levels=(), bottleneck_levels=())
 
 
 def search_space(base: SimulationConfig) -> dict[str, tuple[float, float, bool] | tuple[str, ...]]:

@@ -318,7 +318,11 @@ def us101() -> Scenario:
     )
 
 
-# Each name of the config's ScenarioName is the function of that name here ("-" as "_").
+# Each name of the config's ScenarioName is the function of that name here ("-" as "_"): its
+# road. The rest of what the name gives (drivers, demand, a grid of traffic states: us101's
+# calibration) is sammp_ext.config.SCENARIO_DEFAULTS, which every SimulationConfig of that
+# scenario takes for the keys it is not given, so simulate, calibrate, build_cache and the
+# ablations all get the same scenario from the same name.
 SCENARIOS: dict[str, Callable[..., Scenario]] = {
     name: globals()[name.replace("-", "_")] for name in typing.get_args(ScenarioName)
 }

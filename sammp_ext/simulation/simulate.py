@@ -182,6 +182,10 @@ def check_config(config: SimulationConfig) -> Scenario:
 def simulate(config: SimulationConfig, out: Path, *, progress: bool = True) -> SimulationResult:
     """Build the scenario's network and demand, run SUMO, write ``out`` (created if needed).
 
+    ``config`` holds what its scenario's name gives for every key it was not given
+    (``sammp_ext.config.SCENARIO_DEFAULTS``: ``us101`` is the calibrated study area at its
+    grid of traffic states), however it was built.
+
     With ``demand_levels`` and/or ``bottleneck_levels``, one run per level into
     ``out/demand-<level>[-bottleneck-<speed>]/`` (``level_runs``) and a ``simulation.json``
     listing them: one folder that ``read_sumo`` reads as one recording per run, from free
@@ -247,8 +251,10 @@ def _simulate_one(config: SimulationConfig, out: Path, *, progress: bool) -> Sim
     start = time.perf_counter()
     fcd = run_sumo(net, routes, config, out, progress=progress)
     sumo_s = time.perf_counter() - start
-    ids = pq.read_table(fcd, columns=["id"])["id"]
-    rows, vehicles = len(ids), int(pc.count_distinct(ids).as_py())
+    rows, vehicles = 0, 0  # SUMO writes no id column when no vehicle was recorded
+    if "id" in pq.read_schema(fcd).names:
+        ids = pq.read_table(fcd, columns=["id"])["id"]
+        rows, vehicles = len(ids), int(pc.count_distinct(ids).as_py())
     info: dict[str, Any] = {
         "format": INFO_FORMAT,
         "config": _as_dict(config),
