@@ -1,5 +1,6 @@
-"""Bad input to the source readers: each a DataError naming the file, the row or column,
-and what was expected. Unsorted rows and gaps inside a track are not errors."""
+"""Bad input to the source readers: each a DataError naming the file, the line (of a text
+file) or row, or the column, and what was expected. Unsorted rows and gaps inside a track
+are not errors."""
 
 from __future__ import annotations
 
@@ -71,32 +72,32 @@ def deo(path: Path) -> None:
 def test_ngsim_raw_row_with_a_missing_column(tmp_path: Path) -> None:
     lines = [raw(1, 1), raw(1, 2).rsplit(maxsplit=1)[0], raw(1, 3)]
     path = write(tmp_path / "ngsim.txt", "\n".join(lines))
-    raises([str(path), "row 2 has 17 columns, expected 18"], ngsim, path)
+    raises([str(path), "line 2 has 17 columns, expected 18"], ngsim, path)
 
 
 def test_ngsim_raw_row_with_an_extra_column(tmp_path: Path) -> None:
     lines = [raw(1, 1), raw(1, 2), raw(1, 3) + "  7", raw(1, 4)]
     path = write(tmp_path / "ngsim.txt", "\n".join(lines))
-    raises([str(path), "row 3 has 19 columns, expected 18"], ngsim, path)
+    raises([str(path), "line 3 has 19 columns, expected 18"], ngsim, path)
 
 
 def test_ngsim_raw_non_numeric_value(tmp_path: Path) -> None:
     path = write(tmp_path / "ngsim.txt", "\n".join([raw(1, 1), raw(1, 2, y="2O1.5"), raw(1, 3)]))
-    raises([str(path), "row 2, column 6 ('Local_Y'): '2O1.5' is not a number"], ngsim, path)
+    raises([str(path), "line 2, column 6 ('Local_Y'): '2O1.5' is not a number"], ngsim, path)
 
 
 def test_ngsim_raw_nan(tmp_path: Path) -> None:
     lines = [raw(1, f) for f in range(1, 6)]
     lines[3] = raw(1, 4, x="NaN")
     path = write(tmp_path / "ngsim.txt", "\n".join(lines))
-    raises([str(path), "row 4, column 'Local_X': nan, expected a finite number"], ngsim, path)
+    raises([str(path), "line 4, column 'Local_X': nan, expected a finite number"], ngsim, path)
 
 
 def test_ngsim_raw_fractional_vehicle_id(tmp_path: Path) -> None:
     path = write(
         tmp_path / "ngsim.txt", raw(1, 1) + "\n" + raw(1, 2).replace("   1  ", " 1.5  ", 1)
     )
-    raises([str(path), "row 2, column 'Vehicle_ID': 1.5, expected an integer"], ngsim, path)
+    raises([str(path), "line 2, column 'Vehicle_ID': 1.5, expected an integer"], ngsim, path)
 
 
 def test_ngsim_raw_conflicting_duplicate(tmp_path: Path) -> None:
@@ -128,7 +129,7 @@ def test_ngsim_given_a_png(tmp_path: Path) -> None:
 
 def test_ngsim_given_json(tmp_path: Path) -> None:
     path = write(tmp_path / "tracks.json.txt", JSON)
-    raises([str(path), "row 1 has 5 columns, expected 18", "NGSIM raw trajectory"], ngsim, path)
+    raises([str(path), "line 1 has 5 columns, expected 18", "NGSIM raw trajectory"], ngsim, path)
 
 
 def test_ngsim_missing_path(tmp_path: Path) -> None:
@@ -153,23 +154,23 @@ def test_ngsim_csv_missing_column(tmp_path: Path) -> None:
 
 def test_ngsim_csv_non_numeric(tmp_path: Path) -> None:
     path = write(tmp_path / "export.csv", f"{CSV_HEADER}\n{export_row()}\n{export_row('ten')}\n")
-    raises([str(path), "row 2, column 'Local_X': 'ten' is not a number"], ngsim, path)
+    raises([str(path), "line 3, column 'Local_X': 'ten' is not a number"], ngsim, path)
 
 
 def test_ngsim_csv_empty_cell(tmp_path: Path) -> None:
     path = write(tmp_path / "export.csv", f"{CSV_HEADER}\n{export_row('')}\n")
-    raises([str(path), "row 1, column 'Local_X': empty, expected a number"], ngsim, path)
+    raises([str(path), "line 2, column 'Local_X': empty, expected a number"], ngsim, path)
 
 
 def test_ngsim_csv_short_row(tmp_path: Path) -> None:
     short = export_row().rsplit(",", 1)[0]
     path = write(tmp_path / "export.csv", f"{CSV_HEADER}\n{export_row()}\n{short}\n")
-    raises([str(path), "row 2 has 24 fields, expected 25"], ngsim, path)
+    raises([str(path), "line 3 has 24 fields, expected 25"], ngsim, path)
 
 
 def test_ngsim_csv_nan(tmp_path: Path) -> None:
     path = write(tmp_path / "export.csv", f"{CSV_HEADER}\n{export_row('nan')}\n")
-    raises([str(path), "row 1, column 'Local_X': nan, expected a finite number"], ngsim, path)
+    raises([str(path), "line 2, column 'Local_X': nan, expected a finite number"], ngsim, path)
 
 
 # generic tracks ------------------------------------------------------------------------------
@@ -187,23 +188,24 @@ def test_tracks_unexpected_column(tmp_path: Path) -> None:
 
 def test_tracks_non_numeric(tmp_path: Path) -> None:
     path = write(tmp_path / "t.csv", "frame,vehicle_id,x,y\n1,1,0,0\n2,1,1..5,0\n")
-    raises([str(path), "row 2, column 'x': '1..5' is not a number"], tracks, path)
+    raises([str(path), "line 3, column 'x': '1..5' is not a number"], tracks, path)
 
 
 def test_tracks_nan(tmp_path: Path) -> None:
     path = write(tmp_path / "t.csv", "frame,vehicle_id,x,y\n1,1,0,0\n2,1,NaN,0\n")
-    raises([str(path), "row 2, column 'x': nan, expected a finite number"], tracks, path)
+    raises([str(path), "line 3, column 'x': nan, expected a finite number"], tracks, path)
 
 
 def test_tracks_fractional_frame(tmp_path: Path) -> None:
     path = write(tmp_path / "t.csv", "frame,vehicle_id,x,y\n1,1,0,0\n2.5,1,1,0\n")
-    raises([str(path), "row 2, column 'frame': 2.5, expected an integer"], tracks, path)
+    raises([str(path), "line 3, column 'frame': 2.5, expected an integer"], tracks, path)
 
 
 def test_tracks_conflicting_duplicate(tmp_path: Path) -> None:
     path = write(tmp_path / "t.csv", "frame,vehicle_id,x,y\n1,1,0,0\n2,1,1,0\n1,1,0,0.5\n")
     raises(
-        [str(path), "rows 1 and 3", "vehicle 1 at frame 1", "differ in 'y'", "expected one row"],
+        # the lines 2 and 4 (the table's check says "rows")
+        [str(path), "rows 2 and 4", "vehicle 1 at frame 1", "differ in 'y'", "expected one row"],
         tracks,
         path,
     )
@@ -211,7 +213,7 @@ def test_tracks_conflicting_duplicate(tmp_path: Path) -> None:
 
 def test_tracks_bad_vehicle_class(tmp_path: Path) -> None:
     path = write(tmp_path / "t.csv", "frame,vehicle_id,x,y,vehicle_class\n1,1,0,0,bus\n")
-    raises([str(path), "row 1, column 'vehicle_class': 'bus', expected one of car"], tracks, path)
+    raises([str(path), "line 2, column 'vehicle_class': 'bus', expected one of car"], tracks, path)
 
 
 @pytest.mark.parametrize(
@@ -239,7 +241,7 @@ def test_tracks_given_a_png(tmp_path: Path) -> None:
 
 def test_tracks_short_row(tmp_path: Path) -> None:
     path = write(tmp_path / "t.csv", "frame,vehicle_id,x,y\n1,1,0,0\n2,1,0\n")
-    raises([str(path), "row 2 has 3 fields, expected 4"], tracks, path)
+    raises([str(path), "line 3 has 3 fields, expected 4"], tracks, path)
 
 
 # Deo & Trivedi .mat ------------------------------------------------------------------------

@@ -254,7 +254,7 @@ def test_arguments_at_the_call_files_as_asked_for(tmp_path: Path) -> None:
     write_lines(tmp_path / "trajectories-0500-0515.txt", [raw_line(1, 1, 1.0, 2.0, 1) + " 7"])
     recordings = read_ngsim(tmp_path, progress=False)
     assert next(recordings).name == "i80-0400"
-    with pytest.raises(DataError, match=r"trajectories-0500-0515\.txt: row 1 has 19 columns"):
+    with pytest.raises(DataError, match=r"trajectories-0500-0515\.txt: line 1 has 19 columns"):
         next(recordings)
 
 
@@ -361,7 +361,7 @@ def test_blocks_and_threads_give_the_same_rows(tmp_path: Path, monkeypatch) -> N
     lines = path.read_text().splitlines()
     lines[40] += " 1"
     write_lines(path, lines)
-    with pytest.raises(DataError, match=r"row 41 has 19 columns, expected 18"):
+    with pytest.raises(DataError, match=r"line 41 has 19 columns, expected 18"):
         list(read_ngsim(path, progress=False))
 
 

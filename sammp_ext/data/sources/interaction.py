@@ -49,7 +49,15 @@ from lanes.lanelet2 import (
     route_centerlines,
 )
 from sammp_ext.data.schema import MAX_COORDINATE_M, Recording, make_tracks_table
-from sammp_ext.data.sources._parse import UTF8_BOM, csv_header, first_uncastable, sniff
+from sammp_ext.data.sources._parse import (
+    CsvLines,
+    csv_header,
+    decode_text,
+    first_uncastable,
+    read_text,
+    sniff,
+    split_lines,
+)
 from sammp_ext.errors import DataError
 from sammp_ext.progress import progress_bar
 
@@ -192,13 +200,10 @@ def _validation_list(root: Path) -> Path | None:
 def _parse_validation_list(path: Path) -> frozenset[tuple[str, str]]:
     hint = f"the INTERACTION validation list ({VALIDATION_LIST})"
     sniff(path, expected=hint)
-    try:
-        text = path.read_bytes().removeprefix(UTF8_BOM).decode("utf-8")
-    except UnicodeDecodeError:
-        raise DataError(f"{path}: not UTF-8 text; expected {hint}") from None
+    text = decode_text(path, expected=hint)
     found: set[tuple[str, str]] = set()
     location: str | None = None
-    for number, raw in enumerate(text.splitlines(), start=1):
+    for number, raw in enumerate(split_lines(text), start=1):
         line = raw.strip()
         if not line:
             continue
@@ -450,29 +455,6 @@ def _validation_near(sources: list[_Source]) -> dict[Path, frozenset[tuple[str, 
     return lists
 
 
-class _Lines:
-    """Line numbers (header = 1) of the data rows of CSV bytes, computed when first asked.
-
-    Blank lines are skipped by the CSV reader, so the k-th row (0-based) is the k-th
-    non-blank line after the header.
-    """
-
-    def __init__(self, data: bytes) -> None:
-        self._data = data
-        self._lines: np.ndarray | None = None
-
-    def __getitem__(self, row: int) -> int:
-        if self._lines is None:
-            raw = np.frombuffer(self._data, dtype=np.uint8)
-            ends = np.flatnonzero(raw == 10)
-            starts = np.r_[0, ends + 1]
-            ends = np.r_[ends, len(raw)]
-            crlf = (ends > starts) & (raw[np.maximum(ends - 1, 0)] == 13)
-            blank = ends - crlf <= starts
-            self._lines = np.flatnonzero(~blank[1:]) + 2
-        return int(self._lines[row]) if row < len(self._lines) else row + 2
-
-
 def read_interaction_file(
     path: str | Path, location: str | None = None, official_validation: bool | None = None
 ) -> tuple[Recording | None, InteractionFile]:
@@ -485,8 +467,8 @@ def read_interaction_file(
         location = path.absolute().parent.name
     name = f"{location}/{path.stem}"
     header = _check_header(path)
-    data = path.read_bytes()
-    lines = _Lines(data)
+    data = read_text(path)
+    lines = CsvLines(data)
     table = _read_csv(path, data, header, lines)
     if table.num_rows == 0:
         raise DataError(f"{path}: the file holds no rows; expected {_EXPECTED}")
@@ -502,11 +484,11 @@ def read_interaction_file(
         "width": check.size("width"),
     }
     col["agent_type"], types = _agent_types(path, table, lines)
-    col["row"] = np.arange(table.num_rows)  # the table row, for line numbers
+    col["row"] = np.arange(1, table.num_rows + 1)  # the data row, for line numbers
     if (col["track_id"] < 0).any():
         i = int(np.flatnonzero(col["track_id"] < 0)[0])
         raise DataError(
-            f"{path}: line {lines[i]}, column 'track_id': {int(col['track_id'][i])}, "
+            f"{path}: {lines.name(i + 1)}, column 'track_id': {int(col['track_id'][i])}, "
             "expected an id >= 0"
         )
     counts = np.bincount(col["agent_type"], minlength=len(types))  # rows per type, in the file
@@ -581,7 +563,7 @@ def _check_header(path: Path) -> list[str]:
     return header
 
 
-def _read_csv(path: Path, data: bytes, header: list[str], lines: _Lines) -> pa.Table:
+def _read_csv(path: Path, data: bytes, header: list[str], lines: CsvLines) -> pa.Table:
     read = pcsv.ReadOptions(column_names=header, skip_rows=1)
     convert = pcsv.ConvertOptions(
         include_columns=list(_TYPES),
@@ -597,7 +579,7 @@ def _read_csv(path: Path, data: bytes, header: list[str], lines: _Lines) -> pa.T
         ) from None
 
 
-def _locate(path: Path, data: bytes, header: list[str], lines: _Lines) -> DataError | None:
+def _locate(path: Path, data: bytes, header: list[str], lines: CsvLines) -> DataError | None:
     """Re-read as text to find the line and column of a read failure."""
     bad: list[pcsv.InvalidRow] = []
 
@@ -618,7 +600,8 @@ def _locate(path: Path, data: bytes, header: list[str], lines: _Lines) -> DataEr
         if not bad:
             return None
         row = bad[0]
-        where = f"line {lines[row.number - 2]}" if row.number is not None else "a line"
+        # arrow's number counts the rows read, the header included: data row number - 1
+        where = lines.name(row.number - 1) if row.number is not None else "a line"
         return DataError(
             f"{path}: {where} has {row.actual_columns} fields, expected {row.expected_columns} "
             f"like the header ({row.text[:80]!r})"
@@ -633,7 +616,7 @@ def _locate(path: Path, data: bytes, header: list[str], lines: _Lines) -> DataEr
             k = first_uncastable(column, to)
             kind = "an integer" if pa.types.is_integer(to) else "a number"
             return DataError(
-                f"{path}: line {lines[k]}, column {name!r}: {column[k].as_py()!r} is not {kind}"
+                f"{path}: {lines.name(k + 1)}, column {name!r}: {column[k].as_py()!r} is not {kind}"
             )
     return None
 
@@ -641,11 +624,11 @@ def _locate(path: Path, data: bytes, header: list[str], lines: _Lines) -> DataEr
 class _Columns:
     """Checked numpy columns of one file's table; each fault names the file, line, column."""
 
-    def __init__(self, path: Path, table: pa.Table, lines: _Lines) -> None:
+    def __init__(self, path: Path, table: pa.Table, lines: CsvLines) -> None:
         self.path, self.table, self.lines = path, table, lines
 
     def _fail(self, i: int, name: str, what: str) -> DataError:
-        return DataError(f"{self.path}: line {self.lines[i]}, column {name!r}: {what}")
+        return DataError(f"{self.path}: {self.lines.name(i + 1)}, column {name!r}: {what}")
 
     def _column(self, name: str) -> pa.ChunkedArray:
         column = self.table[name]
@@ -689,12 +672,12 @@ class _Columns:
         return values
 
 
-def _agent_types(path: Path, table: pa.Table, lines: _Lines) -> tuple[np.ndarray, list[str]]:
+def _agent_types(path: Path, table: pa.Table, lines: CsvLines) -> tuple[np.ndarray, list[str]]:
     """Per row: a code into the list of agent types found (stripped, lower case)."""
     column = table["agent_type"]
     if column.null_count:
         i = int(np.flatnonzero(column.is_null().to_numpy(zero_copy_only=False))[0])
-        raise DataError(f"{path}: line {lines[i]}, column 'agent_type': empty, expected a type")
+        raise DataError(f"{path}: {lines.name(i + 1)}, column 'agent_type': empty, expected a type")
     names: list[str] = []
     codes = np.empty(len(table), dtype=np.int64)
     start = 0
@@ -712,7 +695,7 @@ def _agent_types(path: Path, table: pa.Table, lines: _Lines) -> tuple[np.ndarray
         if value not in known:
             i = int(np.flatnonzero(codes == k)[0])
             raise DataError(
-                f"{path}: line {lines[i]}, column 'agent_type': {value!r}, expected one of "
+                f"{path}: {lines.name(i + 1)}, column 'agent_type': {value!r}, expected one of "
                 f"{', '.join(VEHICLE_TYPES)} (kept) or {', '.join(sorted(DROPPED_TYPES))} (dropped)"
             )
     return codes, names
@@ -730,7 +713,7 @@ def _same_track(col: Mapping[str, np.ndarray]) -> np.ndarray:
 
 
 def _check_duplicates(
-    path: Path, col: Mapping[str, np.ndarray], dup: np.ndarray, lines: _Lines
+    path: Path, col: Mapping[str, np.ndarray], dup: np.ndarray, lines: CsvLines
 ) -> None:
     """Refuse two rows of one (track, frame) that differ; exact copies are dropped."""
     second = np.flatnonzero(dup) + 1
@@ -740,7 +723,9 @@ def _check_duplicates(
         differs = ~((a == b) | (np.isnan(a) & np.isnan(b))) if values.dtype.kind == "f" else a != b
         if differs.any():
             j = int(second[np.flatnonzero(differs)[0]])
-            first, other = sorted((lines[int(col["row"][j - 1])], lines[int(col["row"][j])]))
+            first, other = sorted(
+                (lines.number(int(col["row"][j - 1])), lines.number(int(col["row"][j])))
+            )
             raise DataError(
                 f"{path}: lines {first} and {other} are both track_id {int(col['track_id'][j])} "
                 f"at frame_id {int(col['frame_id'][j])} but differ in {name!r}; expected one "
@@ -748,7 +733,7 @@ def _check_duplicates(
             )
 
 
-def _check_rate(path: Path, col: Mapping[str, np.ndarray], lines: _Lines) -> None:
+def _check_rate(path: Path, col: Mapping[str, np.ndarray], lines: CsvLines) -> None:
     """The file's rate from its timestamps must be 10 Hz, and every timestamp 100 x frame_id.
 
     The rate: the median over steps within tracks of timestamp change / frame change (one
@@ -771,7 +756,7 @@ def _check_rate(path: Path, col: Mapping[str, np.ndarray], lines: _Lines) -> Non
     if wrong.any():
         i = int(np.flatnonzero(wrong)[0])
         raise DataError(
-            f"{path}: line {lines[int(col['row'][i])]}, column 'timestamp_ms': {int(stamp[i])} "
+            f"{path}: {lines.name(int(col['row'][i]))}, column 'timestamp_ms': {int(stamp[i])} "
             f"with frame_id {int(frame[i])}, expected {FRAME_MS * int(frame[i])} "
             f"(timestamp_ms = {FRAME_MS} x frame_id)"
         )

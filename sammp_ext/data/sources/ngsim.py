@@ -25,9 +25,10 @@ from lanes import Centerline
 from lanes.errors import LaneFileError
 from lanes.ngsim_cad import read_centerlines
 from lanes.transform import RigidTransform, fit_rigid_transform
-from sammp_ext.data.schema import FEET_TO_METRES, Recording, make_tracks_table
+from sammp_ext.data.schema import FEET_TO_METRES, Recording
 from sammp_ext.data.sources._parse import (
-    UTF8_BOM,
+    LINES,
+    Numbering,
     check_numbers,
     csv_header,
     match_columns,
@@ -35,6 +36,7 @@ from sammp_ext.data.sources._parse import (
     read_csv_columns,
     read_whitespace_rows,
     sniff,
+    tracks_table,
 )
 from sammp_ext.data.sources.ngsim_write import NGSIM_HZ, write_ngsim_raw
 from sammp_ext.errors import DataError
@@ -116,13 +118,16 @@ _FIT_MAX_RMS_M = 1.0  # a worse refit means the two frames are not rigidly relat
 
 @dataclass
 class _Rows:
-    """Parsed rows of one recording: ``values`` (N, len(_USED)) in file units, ``rows`` (N,)."""
+    """Parsed rows of one recording: ``values`` (N, len(_USED)) in file units, ``rows`` (N,)
+    their numbers (a raw file's lines, a CSV export's data rows), named as ``numbering``
+    names them (the lines of the file)."""
 
     name: str
     road: str | None
     path: Path
     values: np.ndarray
     rows: np.ndarray
+    numbering: Numbering
 
     def column(self, name: str) -> np.ndarray:
         return self.values[:, _USED.index(name)]
@@ -228,7 +233,7 @@ def _raw_name(path: Path) -> str:
 
 def _is_csv_export(path: Path) -> bool:
     head = sniff(path, expected=f"{_RAW_HINT}, or {_CSV_HINT}")
-    return _CSV_HEADER.match(head.removeprefix(UTF8_BOM)) is not None  # a BOM is no column
+    return _CSV_HEADER.match(head) is not None
 
 
 def _read_raw(path: Path, name: str, road: str | None, progress: bool) -> _Rows:
@@ -238,9 +243,11 @@ def _read_raw(path: Path, name: str, road: str | None, progress: bool) -> _Rows:
     for i, column in enumerate(_USED):
         # Global_X/Y are checked only where used (to place lanes)
         if not column.startswith("Global_"):
-            check_numbers(path, column, values[:, i], rows, integer=column in _INTEGER)
+            check_numbers(
+                path, column, values[:, i], rows, integer=column in _INTEGER, numbering=LINES
+            )
     known = _known_period(path)
-    return _Rows(name, known.road if known is not None else road, path, values, rows)
+    return _Rows(name, known.road if known is not None else road, path, values, rows, LINES)
 
 
 def _known_period(path: Path) -> _Period | None:
@@ -263,7 +270,7 @@ def _read_csv_export(path: Path) -> list[_Rows]:
     names = match_columns(path, header, wanted, fold=str.lower)
     types = {names[c]: pa.float64() for c in wanted if c != "Location"}
     types[names["Location"]] = pa.string()
-    table = read_csv_columns(path, types, expected=_CSV_HINT)
+    table, lines = read_csv_columns(path, types, expected=_CSV_HINT)
     location = pc.utf8_lower(pc.utf8_trim_whitespace(table[names["Location"]]))
     rows = np.arange(1, table.num_rows + 1)
     found = sorted(str(v) for v in pc.unique(location).to_pylist() if v is not None)
@@ -275,12 +282,15 @@ def _read_csv_export(path: Path) -> list[_Rows]:
         sub = table.filter(pa.array(keep))
         sub_rows = rows[keep]
         cols = [
-            numeric_column(path, sub, names[c], sub_rows, integer=c in _INTEGER)[0] for c in _USED
+            numeric_column(path, sub, names[c], sub_rows, integer=c in _INTEGER, numbering=lines)[0]
+            for c in _USED
         ]
-        gtime = numeric_column(path, sub, names["Global_Time"], sub_rows, integer=True)[0]
+        gtime = numeric_column(
+            path, sub, names["Global_Time"], sub_rows, integer=True, numbering=lines
+        )[0]
         values = np.column_stack(cols)
         for name, idx in _split_periods(road, gtime, values[:, _USED.index("Frame_ID")]):
-            parts.append(_Rows(name, road, path, values[idx], sub_rows[idx]))
+            parts.append(_Rows(name, road, path, values[idx], sub_rows[idx], lines))
     if not parts:
         raise DataError(
             f"{path}: no rows with Location 'us-101' or 'i-80' (found {found}); "
@@ -341,7 +351,9 @@ def _recording(part: _Rows, lanes_dir: Path | None, merge_us101: bool) -> Record
     classes = np.array(["unknown", "motorcycle", "car", "truck"], dtype=object)
     code = col("v_Class").astype(np.int64)
     vehicle_class = classes[np.where((code >= 1) & (code <= 3), code, 0)]
-    tracks = make_tracks_table(
+    tracks = tracks_table(
+        part.numbering,
+        part.rows,
         source=part.path,
         recording=part.name,
         vehicle_id=col("Vehicle_ID").astype(np.int64),
@@ -353,7 +365,6 @@ def _recording(part: _Rows, lanes_dir: Path | None, merge_us101: bool) -> Record
         length=length,
         width=width,
         vehicle_class=vehicle_class,
-        row_numbers=part.rows,
     )
     if lanes_dir is None:
         return Recording(part.name, NGSIM_HZ, tracks, sources=(part.path,))
@@ -395,7 +406,7 @@ def _local_centerlines(part: _Rows, cad: Path, merge_us101: bool) -> tuple[Cente
 def _global_to_local(part: _Rows) -> RigidTransform:
     """Least-squares rigid map Global_X/Y -> Local_X/Y [m], refitted without outlier rows."""
     for name in ("Global_X", "Global_Y"):
-        check_numbers(part.path, name, part.column(name), part.rows)
+        check_numbers(part.path, name, part.column(name), part.rows, numbering=part.numbering)
     pick = np.unique(np.linspace(0, len(part.rows) - 1, min(_FIT_ROWS, len(part.rows))).astype(int))
     src = part.values[pick][:, [_USED.index("Global_X"), _USED.index("Global_Y")]]
     dst = part.values[pick][:, [_USED.index("Local_X"), _USED.index("Local_Y")]]

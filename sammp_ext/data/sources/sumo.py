@@ -31,6 +31,7 @@ from lanes import Centerline
 from lanes.errors import LaneFileError
 from lanes.sumo_net import read_sumo_net, sumo_centerlines
 from sammp_ext.data.schema import Recording, make_tracks_table
+from sammp_ext.data.sources._parse import decode_text
 from sammp_ext.data.sources.noise import position_noise
 from sammp_ext.data.sources.sumo_format import FCD_COLUMNS, INFO_FILE, INFO_FORMAT, SET_FORMAT
 from sammp_ext.errors import DataError
@@ -52,7 +53,7 @@ def _read_info(folder: Path) -> dict[str, Any]:
             f"{folder}: no {INFO_FILE}; expected a finished `sammp-ext simulate` output folder"
         )
     try:
-        info = json.loads(path.read_text())
+        info = json.loads(decode_text(path, expected=f"the JSON file {INFO_FILE}"))
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{path}: not readable JSON: {exc}") from exc
     if _key(info, path, "format") not in (INFO_FORMAT, SET_FORMAT):

@@ -18,8 +18,15 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from sammp_ext.data.schema import FEET_TO_METRES, VEHICLE_CLASSES, Recording, make_tracks_table
-from sammp_ext.data.sources._parse import csv_header, numeric_column, read_csv_columns
+from sammp_ext.data.schema import FEET_TO_METRES, VEHICLE_CLASSES, Recording
+from sammp_ext.data.sources._parse import (
+    ROWS,
+    Numbering,
+    csv_header,
+    numeric_column,
+    read_csv_columns,
+    tracks_table,
+)
 from sammp_ext.errors import DataError
 
 REQUIRED = ("frame", "vehicle_id", "x", "y")
@@ -36,9 +43,10 @@ def read_tracks_file(
     their names.
 
     ``hz``, ``units`` and the path are checked at the call; the file is read (in one go: it
-    is one table) when the first recording is asked for. Rows are numbered from 1 = the
-    first data row in messages. ``progress`` is accepted for a uniform reader signature; one
-    file is read in one call, with nothing to show.
+    is one table) when the first recording is asked for. Messages name a row of a CSV file
+    by its line (the header is line 1), a row of a parquet file by its number. ``progress``
+    is accepted for a uniform reader signature; one file is read in one call, with nothing
+    to show.
     """
     path = Path(path)
     if units not in UNITS:
@@ -58,13 +66,13 @@ def _recordings(path: Path, hz: float, scale: float) -> Iterator[Recording]:
 
 def _tracks(path: Path, hz: float, scale: float) -> pa.Table:
     """The file's canonical tracks table (``make_tracks_table``: sorted and checked)."""
-    table = _read(path)
+    table, numbering = _read(path)
     if table.num_rows == 0:
         raise DataError(f"{path}: the file holds no rows; expected {_EXPECTED}")
     rows = np.arange(1, table.num_rows + 1)
 
     def number(name: str, **kw: bool) -> tuple[np.ndarray, np.ndarray]:
-        return numeric_column(path, table, name, rows, **kw)
+        return numeric_column(path, table, name, rows, numbering=numbering, **kw)
 
     names = table.column_names
     lane = None
@@ -75,9 +83,11 @@ def _tracks(path: Path, hz: float, scale: float) -> pa.Table:
     for name in ("length", "width"):
         if name in names:
             sizes[name] = number(name, nullable=True)[0]  # an empty cell is NaN: unknown
-    tracks = make_tracks_table(
+    tracks = tracks_table(
+        numbering,
+        rows,
         source=path,
-        recording=_strings(path, table, "recording", rows, default=path.stem),
+        recording=_strings(path, table, "recording", rows, numbering, default=path.stem),
         vehicle_id=number("vehicle_id", integer=True)[0].astype(np.int64),
         frame=number("frame", integer=True)[0].astype(np.int64),
         hz=hz,
@@ -86,13 +96,13 @@ def _tracks(path: Path, hz: float, scale: float) -> pa.Table:
         lane_id=lane,
         length=sizes["length"] * scale if "length" in sizes else None,
         width=sizes["width"] * scale if "width" in sizes else None,
-        vehicle_class=_classes(path, table, rows),
-        row_numbers=rows,
+        vehicle_class=_classes(path, table, rows, numbering),
     )
     return tracks
 
 
-def _read(path: Path) -> pa.Table:
+def _read(path: Path) -> tuple[pa.Table, Numbering]:
+    """The file's table and how messages name its rows (lines of a CSV file, parquet rows)."""
     suffix = path.suffix.lower()
     if suffix == ".csv":
         header = csv_header(path, expected=_EXPECTED)
@@ -105,7 +115,7 @@ def _read(path: Path) -> pa.Table:
         except (pa.ArrowException, OSError) as error:
             raise DataError(f"{path}: not a readable parquet file ({error})") from None
         _check_columns(path, table.column_names)
-        return table
+        return table, ROWS
     raise DataError(f"{path}: unknown file type {suffix!r}; expected a .csv or .parquet file")
 
 
@@ -128,7 +138,13 @@ def _check_columns(path: Path, header: list[str]) -> None:
 
 
 def _strings(
-    path: Path, table: pa.Table, name: str, rows: np.ndarray, *, default: str
+    path: Path,
+    table: pa.Table,
+    name: str,
+    rows: np.ndarray,
+    numbering: Numbering,
+    *,
+    default: str,
 ) -> np.ndarray | str:
     """Column ``name`` as an object array of str (N,), or ``default`` when absent."""
     if name not in table.column_names:
@@ -142,11 +158,15 @@ def _strings(
     values = column.to_numpy(zero_copy_only=False)
     empty = np.flatnonzero(pc.fill_null(pc.equal(column, ""), True).to_numpy())
     if len(empty):
-        raise DataError(f"{path}: row {int(rows[empty[0]])}, column {name!r}: empty, expected text")
+        raise DataError(
+            f"{path}: {numbering.name(int(rows[empty[0]]))}, column {name!r}: empty, expected text"
+        )
     return cast(np.ndarray, values)
 
 
-def _classes(path: Path, table: pa.Table, rows: np.ndarray) -> np.ndarray | None:
+def _classes(
+    path: Path, table: pa.Table, rows: np.ndarray, numbering: Numbering
+) -> np.ndarray | None:
     if "vehicle_class" not in table.column_names:
         return None
     column = pc.fill_null(pc.cast(table["vehicle_class"], pa.string()), "")
@@ -155,7 +175,8 @@ def _classes(path: Path, table: pa.Table, rows: np.ndarray) -> np.ndarray | None
     bad = np.flatnonzero(~np.isin(values, VEHICLE_CLASSES))
     if len(bad):
         raise DataError(
-            f"{path}: row {int(rows[bad[0]])}, column 'vehicle_class': {values[bad[0]]!r}, "
+            f"{path}: {numbering.name(int(rows[bad[0]]))}, column 'vehicle_class': "
+            f"{values[bad[0]]!r}, "
             f"expected one of {', '.join(VEHICLE_CLASSES)}"
         )
     return cast(np.ndarray, values)
