@@ -38,3 +38,13 @@ def test_an_agent_without_lanes_is_off_the_road_and_mass_is_weighted() -> None:
     # agent 0: 0.8 * 0 + 0.2 * 0.5 over 1.0; agent 1: all off; agent 2: no trajectory
     np.testing.assert_allclose(mass[:2], [0.1, 1.0])
     assert np.isnan(mass[2])
+
+
+def test_a_point_at_exactly_half_a_width_is_on_the_road() -> None:
+    """Off the road means farther than ``half_width_m``: a point at exactly 1.5 m from a
+    straight lane (1.5**2 is exact in binary) is on it, one a micrometre farther is off."""
+    lanes = np.array([[[[0.0, 0.0], [10.0, 0.0]]]])  # (N=1, L=1, P=2, 2)
+    lane_mask = np.ones((1, 1, 2), dtype=bool)
+    points = np.array([[[5.0, 1.5], [5.0, -1.5], [5.0, 1.500001], [11.5, 0.0]]])
+    off = off_road_points(points, np.array([0]), lanes, lane_mask, half_width_m=1.5)
+    np.testing.assert_array_equal(off, [[False, False, True, False]])  # (11.5, 0): 1.5 past the end
