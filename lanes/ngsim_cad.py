@@ -20,14 +20,17 @@ FOOT_M = 0.3048
 
 _CENTERLINE_NAME = re.compile(r"centerline(\d+)")
 _BOUNDARY_HEADER = re.compile(r"BOUNDARY\s+(\d+)")
+# str.splitlines also ends lines at form feeds and other separators editors do not count
+_LINE_END = re.compile(r"\r\n|\r|\n")
 
 
 class _Lines:
-    """The file's lines with 1-based numbers; trailing blank lines dropped."""
+    """The file's lines with 1-based numbers as an editor numbers them (lines end at LF,
+    CRLF or CR; a UTF-8 byte-order mark is dropped); trailing blank lines dropped."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.lines = path.read_text().splitlines()
+        self.lines = _LINE_END.split(path.read_bytes().decode("utf-8-sig"))
         while self.lines and not self.lines[-1].strip():
             self.lines.pop()
         self.pos = 0  # index of the next line

@@ -104,7 +104,7 @@ def test_ngsim_raw_conflicting_duplicate(tmp_path: Path) -> None:
     lines = [raw(1, 4), raw(1, 5), raw(2, 5), raw(1, 5, x="11.000")]
     path = write(tmp_path / "ngsim.txt", "\n".join(lines))
     raises(
-        [str(path), "rows 2 and 4", "vehicle 1 at frame 5", "differ in 'x'", "expected one row"],
+        [str(path), "lines 2 and 4", "vehicle 1 at frame 5", "differ in 'x'", "expected one row"],
         ngsim,
         path,
     )
@@ -204,8 +204,7 @@ def test_tracks_fractional_frame(tmp_path: Path) -> None:
 def test_tracks_conflicting_duplicate(tmp_path: Path) -> None:
     path = write(tmp_path / "t.csv", "frame,vehicle_id,x,y\n1,1,0,0\n2,1,1,0\n1,1,0,0.5\n")
     raises(
-        # the lines 2 and 4 (the table's check says "rows")
-        [str(path), "rows 2 and 4", "vehicle 1 at frame 1", "differ in 'y'", "expected one row"],
+        [str(path), "lines 2 and 4", "vehicle 1 at frame 1", "differ in 'y'", "expected one row"],
         tracks,
         path,
     )

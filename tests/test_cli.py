@@ -55,7 +55,7 @@ def test_bad_input_exits_nonzero_and_leaves_no_cache(
     argv = ["prepare", "--source", "ngsim", "--raw", str(raw), "--out", str(cache), "--quiet"]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert f"{raw}: row 1 has 3 columns, expected 18" in err
+    assert f"{raw}: line 1 has 3 columns, expected 18" in err
     assert not cache.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "partial build left"
 

@@ -121,3 +121,26 @@ def test_boundaries_small(tmp_path: Path) -> None:
     marks = read_boundaries(path)
     assert [m.name for m in marks] == ["boundary1", "boundary7"]
     np.testing.assert_allclose(marks[1].points, [[12 * FOOT_M, 0], [12 * FOOT_M, 100 * FOOT_M]])
+
+
+@pytest.mark.parametrize("ending", ["\n", "\r\n", "\r"])
+@pytest.mark.parametrize("bom", [b"", b"\xef\xbb\xbf"], ids=["", "bom"])
+def test_any_line_end_and_a_bom_read_as_the_same_file(
+    tmp_path: Path, ending: str, bom: bytes
+) -> None:
+    path = tmp_path / "c.txt"
+    path.write_bytes(bom + GOOD.replace("\n", ending).encode())
+    plain = tmp_path / "plain.txt"
+    plain.write_text(GOOD)
+    for got, want in zip(read_centerlines(path), read_centerlines(plain), strict=True):
+        assert got.name == want.name
+        np.testing.assert_array_equal(got.points, want.points)
+    # a bad point is named by its line as an editor numbers it, a form feed inside a line
+    # (which str.splitlines would split at) not counted
+    bad = (
+        bom + GOOD.replace("ramp", "ramp\x0c").replace("9 6", "9 x").replace("\n", ending).encode()
+    )
+    path.write_bytes(bad)
+    with pytest.raises(LaneFileError) as err:
+        read_centerlines(path)
+    assert err.value.line == GOOD.splitlines().index("9 6") + 1

@@ -97,7 +97,7 @@ RAW_BAD = {
     "column count": (raw(1, 4) + "  7", "line {n} has 19 columns, expected 18"),
     "nan": (raw(1, 4, x="NaN"), "line {n}, column 'Local_X': nan, expected a finite number"),
     # the canonical table's check, which says "rows"
-    "duplicate": (raw(1, 3, x="11.000"), "rows {first} and {n} are both vehicle 1 at frame 3"),
+    "duplicate": (raw(1, 3, x="11.000"), "lines {first} and {n} are both vehicle 1 at frame 3"),
 }
 
 
@@ -137,7 +137,7 @@ EXPORT_BAD = {
     "nan": (export(1, 5, "nan"), "line {n}, column 'Local_X': nan, expected a finite number"),
     "empty": (export(1, 5, ""), "line {n}, column 'Local_X': empty, expected a number"),
     "fraction": (export(1, 5).replace("1,5,", "1.5,5,", 1), "line {n}, column 'Vehicle_ID': 1.5"),
-    "duplicate": (export(1, 3, "11.0"), "rows {first} and {n} are both vehicle 1 at frame 3"),
+    "duplicate": (export(1, 3, "11.0"), "lines {first} and {n} are both vehicle 1 at frame 3"),
 }
 
 
@@ -178,10 +178,10 @@ TRACKS_BAD = {
     "empty text": (",3,1,1,0,car", "line {n}, column 'recording': empty, expected text"),
     "class": ("a,3,1,1,0,bus", "line {n}, column 'vehicle_class': 'bus', expected one of"),
     "field count": ("a,3,1,1,0", "line {n} has 5 fields, expected 6"),
-    # the canonical table's checks, which say "row(s)"
-    "duplicate": ("a,2,1,0.5,0,car", "rows {first} and {n} are both vehicle 1 at frame 2"),
-    "negative id": ("a,3,-1,1,0,car", "row {n}: column 'vehicle_id' is -1"),
-    "far away": ("a,3,1,1e12,0,car", "row {n}: column 'x' is 1000000000000.0 m"),
+    # the canonical table's checks, named by line too
+    "duplicate": ("a,2,1,0.5,0,car", "lines {first} and {n} are both vehicle 1 at frame 2"),
+    "negative id": ("a,3,-1,1,0,car", "line {n}: column 'vehicle_id' is -1"),
+    "far away": ("a,3,1,1e12,0,car", "line {n}: column 'x' is 1000000000000.0 m"),
 }
 
 

@@ -73,10 +73,10 @@ def test_a_folder_where_a_file_is_expected(tmp_path: Path) -> None:
         read_tracks_file(tmp_path, hz=10.0)
 
 
-def test_negative_vehicle_ids_are_refused_with_the_row(tmp_path: Path) -> None:
+def test_negative_vehicle_ids_are_refused_with_the_line(tmp_path: Path) -> None:
     path = tmp_path / "t.csv"
-    path.write_text("frame,vehicle_id,x,y\n1,3,0,0\n1,-2,0,5\n")
-    with pytest.raises(DataError, match=r"t.csv: row 2: column 'vehicle_id' is -2, expected"):
+    path.write_text("frame,vehicle_id,x,y\n1,3,0,0\n1,-2,0,5\n")  # the -2 is on line 3
+    with pytest.raises(DataError, match=r"t.csv: line 3: column 'vehicle_id' is -2, expected"):
         list(read_tracks_file(path, hz=10.0))
 
 

@@ -116,6 +116,7 @@ def make_tracks_table(
     heading: np.ndarray | None = None,
     vehicle_class: np.ndarray | Sequence[str] | None = None,
     row_numbers: np.ndarray | None = None,
+    row_word: str = "row",
 ) -> pa.Table:
     """Build a canonical, validated, sorted tracks table from column arrays (metres).
 
@@ -124,7 +125,8 @@ def make_tracks_table(
     from 0 up), and two rows for the same (recording, vehicle, frame) with different values.
     Exact duplicate rows are dropped. Unsorted rows are sorted by
     (recording, vehicle_id, frame). ``row_numbers`` are the rows' numbers in the
-    source file (1-based, for messages); by default their positions.
+    source file (1-based, for messages); by default their positions; ``row_word`` how a
+    message names one (``row``, or ``line`` where the numbers are a text file's lines).
     ``lane_id`` may be a masked array or contain negative values for "unknown".
     ``length``, ``width`` and ``heading`` (radians, counter-clockwise from +x) default to
     NaN: unknown.
@@ -143,7 +145,7 @@ def make_tracks_table(
     if (vehicle_id < 0).any():
         i = int(np.flatnonzero(vehicle_id < 0)[0])
         raise DataError(
-            f"{source}: row {int(row_numbers[i])}: column 'vehicle_id' is {int(vehicle_id[i])}, "
+            f"{source}: {row_word} {int(row_numbers[i])}: column 'vehicle_id' is {int(vehicle_id[i])}, "
             "expected an id >= 0 (the splits are by id)"
         )
     for name, col in (("x", x), ("y", y)):
@@ -151,7 +153,7 @@ def make_tracks_table(
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise DataError(
-                f"{source}: row {int(row_numbers[i])}: column {name!r} is {float(col[i])!r} m, "
+                f"{source}: {row_word} {int(row_numbers[i])}: column {name!r} is {float(col[i])!r} m, "
                 f"expected a finite coordinate within +-{MAX_COORDINATE_M:g} m (the size of "
                 "the Earth; in other units than the reader's?)"
             )
@@ -174,10 +176,12 @@ def make_tracks_table(
         [rec, vehicle_id, frame, t, x, y, lanes_arr, length_arr, width_arr, heading_arr, cls],
         schema=TRACKS_SCHEMA,
     )
-    return _sorted_unique(table, source, np.asarray(row_numbers))
+    return _sorted_unique(table, source, np.asarray(row_numbers), row_word)
 
 
-def _sorted_unique(table: pa.Table, source: str | Path, row_numbers: np.ndarray) -> pa.Table:
+def _sorted_unique(
+    table: pa.Table, source: str | Path, row_numbers: np.ndarray, row_word: str
+) -> pa.Table:
     """Sort by (recording, vehicle, frame); drop exact duplicates, refuse conflicting ones."""
     if table.num_rows < 2:
         return table
@@ -214,7 +218,7 @@ def _sorted_unique(table: pa.Table, source: str | Path, row_numbers: np.ndarray)
             k = int(np.flatnonzero(differs)[0])
             i, j = dup[k] - 1, dup[k]
             raise DataError(
-                f"{source}: rows {int(row_numbers[i])} and {int(row_numbers[j])} are both "
+                f"{source}: {row_word}s {int(row_numbers[i])} and {int(row_numbers[j])} are both "
                 f"vehicle {int(vid[j])} at frame {int(frm[j])} but differ in {name!r} "
                 f"({_plain(col[i])!r} vs {_plain(col[j])!r}); expected one row per (vehicle, frame)"
             )

@@ -195,13 +195,14 @@ def tracks_table(numbering: Numbering, rows: np.ndarray, **columns: Any) -> pa.T
     the table is built with ``rows`` and, only if it refuses a row, built again with the
     lines, to raise the same error naming them.
     """
+    word = numbering.word
     try:
-        return make_tracks_table(row_numbers=rows, **columns)
+        return make_tracks_table(row_numbers=rows, row_word=word, **columns)
     except DataError:
         numbers = numbering.numbers(rows)
         if numbers is rows:
             raise
-    return make_tracks_table(row_numbers=numbers, **columns)
+    return make_tracks_table(row_numbers=numbers, row_word=word, **columns)
 
 
 def check_numbers(
