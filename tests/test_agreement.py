@@ -1,9 +1,11 @@
 """Data, config and checkpoint agree, or stop: a run on a cache of other scenes (rate,
 history, horizon), a resume on another cache, a fine-tune from a model of other scenes, a
-lane model on a cache without lanes; each a DataMismatch naming the key and both values."""
+lane model on a cache without lanes, a training config whose scenes (or lane tokens) are
+not its cache's; each a DataMismatch naming the key and both values."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -11,10 +13,11 @@ from pathlib import Path
 import pytest
 
 from sammp_ext.config import LanesConfig, ScenesConfig, load_config
+from sammp_ext.data.manifest import read_manifest
 from sammp_ext.data.prepare import prepare
 from sammp_ext.evaluation import evaluate
 from sammp_ext.inference.track import track_split
-from sammp_ext.runs.agreement import DataMismatch
+from sammp_ext.runs.agreement import DataMismatch, check_config_on_cache
 from sammp_ext.runs.checkpoint import load_checkpoint
 from sammp_ext.training import train
 from tests.synthetic_tracks import driving
@@ -38,11 +41,15 @@ def caches(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "other-lanes": (ScenesConfig(sample_stride=10), True, 2),  # other traffic, same scenes
         "short": (ScenesConfig(sample_stride=10, history=8, future=10), True, 1),
         "no-lanes": (ScenesConfig(sample_stride=10), False, 1),
+        "long": (ScenesConfig(sample_stride=10, future=30), True, 1),
+        "fast": (ScenesConfig(sample_stride=10, rate_hz=10.0), True, 1),
+        "lanelets": (ScenesConfig(sample_stride=10), True, 1),
     }
     for name, (scenes, lanes, seed) in specs.items():
         recording = driving(vehicles=40, seconds=30.0, centerlines=lanes, seed=seed)
-        prepare([recording], root / name, scenes, LanesConfig(points=6), sources=[],
-                progress=False)  # fmt: skip
+        tokens = "lanelets" if name == "lanelets" else "routes"
+        prepare([recording], root / name, scenes, LanesConfig(points=6, tokens=tokens),
+                sources=[], progress=False)  # fmt: skip
         out[name] = root / name
     return out
 
@@ -115,3 +122,59 @@ def test_a_lane_model_needs_lanes_unless_allowed(
         train(config, data=bare, out=tmp_path / "bare", progress=False)
     assert not (tmp_path / "bare").exists() or not any((tmp_path / "bare").iterdir())
     train(config, data=bare, out=tmp_path / "bare", allow_missing_lanes=True, progress=False)
+
+
+@pytest.mark.parametrize(
+    ("name", "key", "mine", "theirs"),
+    [("long", "scenes.future", "25", "30"), ("short", "scenes.history", "16", "8"),
+     ("fast", "scenes.rate_hz", "5.0", "10.0")],
+)  # fmt: skip
+def test_a_config_of_other_scenes_than_its_cache_is_refused_before_training_writes(
+    caches: dict[str, Path], tmp_path: Path, name: str, key: str, mine: str, theirs: str
+) -> None:
+    cache = caches[name]
+    assert str(read_manifest(cache).protocol["scenes"][key.split(".")[1]]) == theirs
+    run = tmp_path / "run"
+    message = (
+        rf"{re.escape(str(run))}: train: {key} is {mine} in the config, but the cache "
+        rf"{re.escape(str(cache))} was prepared with {key} = {theirs}; expected the same "
+        rf"\(train on it with --set {key}={theirs}"
+    )
+    with pytest.raises(DataMismatch, match=message):
+        train(load_config(None, SMALL), data=cache, out=run, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no run folder, no lock file
+
+
+@pytest.mark.slow
+def test_the_cli_refuses_tiny_on_a_cache_of_30_future_steps_and_the_hint_trains(
+    caches: dict[str, Path], tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    argv = [sys.executable, "-m", "sammp_ext", "train", str(REPO / "configs" / "tiny.toml"),
+            "--data", str(caches["long"]), "--out", str(run), "--quiet"]  # fmt: skip
+    env = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin"}
+    result = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert "scenes.future is 25 in the config" in result.stderr and "= 30" in result.stderr
+    assert not run.exists()
+    # the hint: the config set to the cache's horizon trains, and its run records it
+    config = load_config(None, [*SMALL, "scenes.future=30"])
+    trained = train(config, data=caches["long"], out=run, progress=False)
+    assert load_config(trained.run_dir / "config.toml").scenes.future == 30
+
+
+def test_a_lane_model_is_refused_a_cache_of_other_lane_tokens(
+    caches: dict[str, Path], tmp_path: Path
+) -> None:
+    cache = caches["lanelets"]
+    run = tmp_path / "run"
+    lane = load_config(None, [*SMALL, "model.lanes=true"])
+    message = r"lanes.tokens is 'routes' in the config, but the cache .* lanes.tokens = 'lanelets'"
+    with pytest.raises(DataMismatch, match=message):
+        train(lane, data=cache, out=run, progress=False)
+    assert not run.exists()
+    # the base model reads no lane tokens: the same cache is fine for it
+    base = load_config(None, SMALL)
+    check_config_on_cache(base, read_manifest(cache), cache, "train")
+    lane_lanelets = lane.replace(**{"lanes.tokens": "lanelets"})
+    check_config_on_cache(lane_lanelets, read_manifest(cache), cache, "train")

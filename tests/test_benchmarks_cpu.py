@@ -78,13 +78,23 @@ def test_loader_workers_measures_the_worker_counts_against_one_process(
 
     loader_workers.main(
         ["--data", str(cache), "--workers", "1,2", "--batch-size", "8", "--batches", "6",
-         "--warmup", "2"]
+         "--warmup", "2", "--open-repeats", "2"]
     )  # fmt: skip
-    rows = _rows(capsys.readouterr().out, 6)
+    workers, checked = capsys.readouterr().out.split("Checked reads")
+    rows = _rows(workers, 6)
     assert [r[0] for r in rows] == ["0", "1", "2"]  # the one-process baseline first
     assert _number(rows[0][3]) == 1.0
     for r in rows:
         assert all(_number(c) > 0 for c in (r[2], r[4], r[5]))
+    # the checked reads against the same opens with the checks patched out, then an epoch
+    opened, whole, inside = [r for r in _rows(checked, 4) if r[0] != "measure"]
+    assert [opened[0], whole[0]] == ["open", "open + one epoch"]
+    assert inside[0].startswith("of which the checks")
+    assert all(_number(c) > 0 for r in (opened, whole) for c in r[1:])
+    assert _number(whole[1]) > _number(opened[1])  # the epoch is in it
+    assert 0 < _number(inside[1]) <= _number(opened[1])  # timed inside the checked opens
+    share = re.search(r"The checks cost (-?[0-9.]+) % of opening and iterating", checked)
+    assert share is not None and math.isfinite(float(share.group(1)))
 
 
 def test_the_interaction_benchmark_reads_builds_and_windows_a_synthetic_location(

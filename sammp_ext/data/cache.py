@@ -12,11 +12,17 @@ Layout of a cache folder ``DIR`` (see docs/cache.md for the reasons)::
 Parquet files are zstd-compressed. A cache is written into a hidden sibling folder and
 renamed over ``DIR`` only when complete (``CacheBuild``), so a failed or killed build
 never leaves a partial cache behind and keeps the previous one until the last moment.
+
+Every read is checked: a file's bytes against the size and sha256 its manifest records
+(damage anywhere in it is a ``CacheError`` naming it), and the scene protocol each parquet
+file carries in its metadata (``PROTOCOL_METADATA``) against the manifest's, so that an
+edited manifest is one too, naming the key (docs/cache.md, "Checked files").
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import secrets
 import shutil
@@ -28,7 +34,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from lanes import Centerline
-from sammp_ext.data.manifest import MANIFEST, Manifest, read_manifest, rebuild_hint, write_manifest
+from sammp_ext.data.manifest import (
+    MANIFEST,
+    Manifest,
+    fingerprint,
+    fingerprint_inputs,
+    read_manifest,
+    rebuild_hint,
+    write_manifest,
+)
 from sammp_ext.data.scenes import SPLITS, RecordingScenes, neighbour_ids
 from sammp_ext.data.schema import Recording
 from sammp_ext.errors import CacheError
@@ -62,6 +76,10 @@ _SCENES_OPTIONS: dict[str, Any] = {
     },
 }
 _BUILDING = ".building-"
+# The scene protocol (the manifest's "protocol": [scenes] and [lanes] as built) in every
+# parquet file's schema metadata: the data's own record of how it was cut, that the
+# manifest's is checked against on every read.
+PROTOCOL_METADATA = b"sammp_ext.protocol"
 
 CACHE_TRACKS_SCHEMA = pa.schema(
     [
@@ -95,11 +113,112 @@ SCENES_SCHEMA = pa.schema(
 )
 
 
-def _read(path: Path, schema: pa.Schema, cache_dir: Path) -> pa.Table:
+def _relative(path: Path, cache_dir: Path) -> str:
+    return path.relative_to(cache_dir).as_posix()
+
+
+def _missing(path: Path, cache_dir: Path) -> CacheError:
+    return CacheError(f"{path}: missing from the cache; {rebuild_hint(cache_dir)}")
+
+
+def _wrong_size(path: Path, size: int, expected: int, cache_dir: Path) -> CacheError:
+    return CacheError(
+        f"{path}: {size} bytes, the manifest records {expected}: the file was changed or "
+        f"truncated; {rebuild_hint(cache_dir)}"
+    )
+
+
+def _wrong_content(path: Path, cache_dir: Path) -> CacheError:
+    return CacheError(
+        f"{path}: its content differs from the manifest's checksum (damaged or edited); "
+        f"{rebuild_hint(cache_dir)}"
+    )
+
+
+def _listed(manifest: Manifest, cache_dir: Path) -> dict[str, dict[str, Any]]:
+    if manifest.files is None:
+        raise CacheError(
+            f"{cache_dir / MANIFEST}: lists no data files with their checksums (a cache from "
+            f"before they were listed), so its files cannot be checked; {rebuild_hint(cache_dir)}"
+        )
+    return manifest.files
+
+
+def _verified(path: Path, cache_dir: Path, manifest: Manifest) -> bytes:
+    """The bytes of a cache file, checked against the size and sha256 the manifest records
+    (one read: the bytes checked are the bytes parsed)."""
+    expected = _listed(manifest, cache_dir).get(_relative(path, cache_dir))
+    if expected is None:
+        raise CacheError(
+            f"{path}: not among the files of {cache_dir / MANIFEST}; {rebuild_hint(cache_dir)}"
+        )
     if not path.is_file():
-        raise CacheError(f"{path}: missing from the cache; {rebuild_hint(cache_dir)}")
+        raise _missing(path, cache_dir)
+    data = path.read_bytes()
+    if len(data) != expected["bytes"]:
+        raise _wrong_size(path, len(data), expected["bytes"], cache_dir)
+    if hashlib.sha256(data).hexdigest() != expected["sha256"]:
+        raise _wrong_content(path, cache_dir)
+    return data
+
+
+_ABSENT = "absent"
+
+
+def _check_recorded_protocol(
+    path: Path, metadata: dict[bytes, bytes] | None, manifest: Manifest, cache_dir: Path
+) -> None:
+    """``CacheError`` naming the first key where the manifest's protocol differs from the one
+    the parquet file ``path`` records (``metadata``: its schema metadata). A file from before
+    files recorded it: the manifest's fingerprint recomputed from its recorded inputs."""
+    recorded = (metadata or {}).get(PROTOCOL_METADATA)
+    if recorded is None:
+        _check_fingerprint(path, manifest, cache_dir)
+        return
     try:
-        table = pq.read_table(path)
+        theirs = json.loads(recorded)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CacheError(
+            f"{path}: unreadable protocol metadata ({exc}); {rebuild_hint(cache_dir)}"
+        ) from exc
+    mine = manifest.protocol
+    for section in sorted(set(mine) | set(theirs)):
+        ours, data = mine.get(section, {}), theirs.get(section, {})
+        for key in sorted(set(ours) | set(data)):
+            a, b = ours.get(key, _ABSENT), data.get(key, _ABSENT)
+            if a != b:
+                raise CacheError(
+                    f"{cache_dir / MANIFEST}: protocol.{section}.{key} is {a!r} there, but "
+                    f"{path} was written with {b!r}: the manifest was edited or belongs to "
+                    f"other data; {rebuild_hint(cache_dir)}"
+                )
+
+
+def _check_fingerprint(path: Path, manifest: Manifest, cache_dir: Path) -> None:
+    """The check of a cache written before its files recorded their protocol: its recorded
+    inputs (protocol, reader, sources) must still give its fingerprint."""
+    inputs = fingerprint_inputs(manifest)
+    if inputs is None:
+        raise CacheError(
+            f"{path}: records no scene protocol (written before files recorded it), and the "
+            "cache was built from recordings in memory, so the protocol of "
+            f"{cache_dir / MANIFEST} cannot be checked; {rebuild_hint(cache_dir)}"
+        )
+    if fingerprint(inputs) != manifest.fingerprint:
+        raise CacheError(
+            f"{cache_dir / MANIFEST}: its protocol, source, sources or library version no "
+            f"longer give its fingerprint {manifest.fingerprint[:12]} (its files, written "
+            "before they recorded their protocol, cannot say which key differs): the manifest "
+            f"was edited; {rebuild_hint(cache_dir)}"
+        )
+
+
+def _read(path: Path, schema: pa.Schema, cache_dir: Path, manifest: Manifest | None) -> pa.Table:
+    if manifest is None:
+        manifest = read_manifest(cache_dir)
+    data = _verified(path, cache_dir, manifest)
+    try:
+        table = pq.read_table(pa.BufferReader(data))
     except (OSError, pa.ArrowException) as exc:
         raise CacheError(
             f"{path}: unreadable parquet file ({exc}); {rebuild_hint(cache_dir)}"
@@ -111,29 +230,32 @@ def _read(path: Path, schema: pa.Schema, cache_dir: Path) -> pa.Table:
             f"{path}: columns ({got}) differ from those expected ({expected}); "
             f"{rebuild_hint(cache_dir)}"
         )
+    _check_recorded_protocol(path, table.schema.metadata, manifest, cache_dir)
     return table
 
 
-def read_cache_tracks(cache_dir: str | Path) -> pa.Table:
-    """All tracks (``CACHE_TRACKS_SCHEMA``), sorted by (recording, vehicle_id, frame)."""
+def read_cache_tracks(cache_dir: str | Path, *, manifest: Manifest | None = None) -> pa.Table:
+    """All tracks (``CACHE_TRACKS_SCHEMA``), sorted by (recording, vehicle_id, frame).
+    ``manifest``: the cache's, when the caller has read it already (as for every reader
+    here: the file is checked against it)."""
     cache_dir = Path(cache_dir)
-    return _read(cache_dir / TRACKS_FILE, CACHE_TRACKS_SCHEMA, cache_dir)
+    return _read(cache_dir / TRACKS_FILE, CACHE_TRACKS_SCHEMA, cache_dir, manifest)
 
 
-def read_scenes(cache_dir: str | Path, split: str) -> pa.Table:
+def read_scenes(cache_dir: str | Path, split: str, *, manifest: Manifest | None = None) -> pa.Table:
     """The scenes of one split (``SCENES_SCHEMA``)."""
     cache_dir = Path(cache_dir)
     if split not in SPLITS:
         raise CacheError(f"split {split!r}: expected one of {', '.join(SPLITS)}")
-    return _read(cache_dir / split / SCENES_FILE, SCENES_SCHEMA, cache_dir)
+    return _read(cache_dir / split / SCENES_FILE, SCENES_SCHEMA, cache_dir, manifest)
 
 
 def read_lanes(
-    cache_dir: str | Path, num_recordings: int
+    cache_dir: str | Path, num_recordings: int, *, manifest: Manifest | None = None
 ) -> tuple[list[tuple[Centerline, ...]], list[Centerline | None]]:
     """Per recording index: its centerlines and its reference line (or None)."""
     cache_dir = Path(cache_dir)
-    table = _read(cache_dir / LANES_FILE, LANES_SCHEMA, cache_dir).to_pylist()
+    table = _read(cache_dir / LANES_FILE, LANES_SCHEMA, cache_dir, manifest).to_pylist()
     centerlines: list[list[Centerline]] = [[] for _ in range(num_recordings)]
     reference: list[Centerline | None] = [None] * num_recordings
     for row in table:
@@ -180,24 +302,30 @@ class CacheBuild:
     """Writes a cache into a hidden sibling of ``out``; ``commit`` renames it over ``out``.
 
     Use as a context manager: leaving the block by an exception removes the partial
-    folder and leaves ``out`` as it was.
+    folder and leaves ``out`` as it was. ``protocol``: the manifest's ``protocol`` (the
+    [scenes] and [lanes] sections as built), recorded in every file's schema metadata.
     """
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, protocol: dict[str, dict[str, Any]]) -> None:
         self.out = Path(out)
+        self.protocol = protocol
+        recorded = {PROTOCOL_METADATA: json.dumps(protocol, sort_keys=True).encode()}
+        self._tracks_schema = CACHE_TRACKS_SCHEMA.with_metadata(recorded)
+        self._scenes_schema = SCENES_SCHEMA.with_metadata(recorded)
+        self._lanes_schema = LANES_SCHEMA.with_metadata(recorded)
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = (
             self.out.parent / f".{self.out.name}{_BUILDING}{os.getpid()}-{secrets.token_hex(4)}"
         )
         self.tmp.mkdir()
         self._tracks = pq.ParquetWriter(
-            self.tmp / TRACKS_FILE, CACHE_TRACKS_SCHEMA, **_TRACKS_OPTIONS
+            self.tmp / TRACKS_FILE, self._tracks_schema, **_TRACKS_OPTIONS
         )
         self._scenes = {}
         for split in SPLITS:
             (self.tmp / split).mkdir()
             self._scenes[split] = pq.ParquetWriter(
-                self.tmp / split / SCENES_FILE, SCENES_SCHEMA, **_SCENES_OPTIONS
+                self.tmp / split / SCENES_FILE, self._scenes_schema, **_SCENES_OPTIONS
             )
         self._lanes: list[dict[str, Any]] = []
         self._next_scene_id = 0
@@ -237,7 +365,7 @@ class CacheBuild:
                     pa.array(local[:, 1].astype(np.float32)),
                     pa.array(scenes.lane.astype(np.int32)),
                 ],
-                schema=CACHE_TRACKS_SCHEMA,
+                schema=self._tracks_schema,
             )
         )
         self._lanes.extend(_lane_rows(index, recording))
@@ -255,7 +383,7 @@ class CacheBuild:
                     neighbour_ids(scenes, mask),
                     pa.array(lanes[mask].astype(np.int16)),
                 ],
-                schema=SCENES_SCHEMA,
+                schema=self._scenes_schema,
             )
             if table.num_rows:
                 self._scenes[split].write_table(table)
@@ -269,9 +397,11 @@ class CacheBuild:
     def commit(self, manifest: Manifest) -> Manifest:
         """Finish the files, write the manifest last (with ``files``: each data file's size
         and sha256), rename the folder over ``out``; return the manifest written."""
+        if manifest.protocol != self.protocol:
+            raise ValueError("CacheBuild.commit: the manifest's protocol is not the one built")
         self._close_writers()
         pq.write_table(
-            pa.Table.from_pylist(self._lanes, schema=LANES_SCHEMA),
+            pa.Table.from_pylist(self._lanes, schema=self._lanes_schema),
             self.tmp / LANES_FILE,
             compression="zstd",
         )
@@ -307,30 +437,37 @@ def verify_files(
     cache_dir: str | Path, *, checksums: bool = False, manifest: Manifest | None = None
 ) -> None:
     """``CacheError`` naming the first data file of the cache that is missing, of another
-    size than its manifest records, or (with ``checksums``) of another content. Sizes are a
-    cheap check that every reader makes on opening; checksums read every byte. ``manifest``:
-    the cache's, when the caller has read it already."""
+    size than its manifest records, or (with ``checksums``) of another content, or the first
+    key of the manifest's protocol that a parquet file's recorded protocol contradicts (read
+    from the files' footers). Sizes and protocols are cheap checks made before a job reads
+    the data (which checks every byte as it reads); checksums read every byte. A manifest
+    listing no files (a cache from before they were listed) cannot be checked: refused.
+    ``manifest``: the cache's, when the caller has read it already."""
     cache_dir = Path(cache_dir)
     if manifest is None:
         manifest = read_manifest(cache_dir)
-    files = manifest.files
-    if files is None:  # a cache from before the manifest listed its files
-        return
-    for name, expected in files.items():
+    for name, expected in _listed(manifest, cache_dir).items():
         path = cache_dir / name
         if not path.is_file():
-            raise CacheError(f"{path}: missing from the cache; {rebuild_hint(cache_dir)}")
+            raise _missing(path, cache_dir)
         size = path.stat().st_size
         if size != expected["bytes"]:
-            raise CacheError(
-                f"{path}: {size} bytes, the manifest records {expected['bytes']}: the file was "
-                f"changed or truncated; {rebuild_hint(cache_dir)}"
-            )
+            raise _wrong_size(path, size, expected["bytes"], cache_dir)
         if checksums and file_digest(path) != expected["sha256"]:
-            raise CacheError(
-                f"{path}: its content differs from the manifest's checksum (damaged or "
-                f"edited); {rebuild_hint(cache_dir)}"
-            )
+            raise _wrong_content(path, cache_dir)
+        if path.suffix == ".parquet":
+            _check_footer_protocol(path, manifest, cache_dir)
+
+
+def _check_footer_protocol(path: Path, manifest: Manifest, cache_dir: Path) -> None:
+    """``_check_recorded_protocol`` of a parquet file, reading its footer only."""
+    try:
+        metadata = pq.read_schema(path).metadata
+    except (OSError, pa.ArrowException) as exc:
+        raise CacheError(
+            f"{path}: unreadable parquet file ({exc}); {rebuild_hint(cache_dir)}"
+        ) from exc
+    _check_recorded_protocol(path, metadata, manifest, cache_dir)
 
 
 def _replace_dir(new: Path, out: Path) -> None:

@@ -50,14 +50,15 @@ class SceneDataset(Dataset[SceneBatch]):
         self.cache_dir = Path(cache_dir)
         self.split = split
         self.manifest = read_manifest(self.cache_dir)
-        # sizes: a truncated or replaced file fails here, named
+        # sizes and recorded protocols: a truncated or replaced file, or an edited
+        # manifest, fails here, named; each file read below is checked byte for byte
         verify_files(self.cache_dir, manifest=self.manifest)
         self.scenes_config = self.manifest.scenes_config
         self.lanes_config = lanes_config or self.manifest.lanes_config
         recordings = self.manifest.recordings
         self.recording_names = [r.name for r in recordings]
 
-        tracks = read_cache_tracks(self.cache_dir)
+        tracks = read_cache_tracks(self.cache_dir, manifest=self.manifest)
         rec = tracks["recording"].to_numpy()
         vid = tracks["vehicle_id"].to_numpy()
         frame = tracks["frame"].to_numpy()
@@ -71,7 +72,7 @@ class SceneDataset(Dataset[SceneBatch]):
         self._track_vid = vid[starts]
         self._track_rec = rec[starts]
 
-        scenes = read_scenes(self.cache_dir, split)
+        scenes = read_scenes(self.cache_dir, split, manifest=self.manifest)
         self.scene_id = scenes["scene_id"].to_numpy()
         self.recording = scenes["recording"].to_numpy()
         self.ego_id = scenes["ego_id"].to_numpy()
@@ -100,7 +101,7 @@ class SceneDataset(Dataset[SceneBatch]):
         self._lane_windows: list[LaneWindows] | None = None
         if lanes:
             self._lane_windows, group = _shared_lane_windows(
-                read_lanes(self.cache_dir, len(recordings))[0]
+                read_lanes(self.cache_dir, len(recordings), manifest=self.manifest)[0]
             )
             self._lane_group = group[self.recording] if len(group) else group
 

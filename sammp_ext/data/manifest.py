@@ -8,6 +8,7 @@ docs/cache.md describes every key.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -196,6 +197,29 @@ def read_manifest(cache_dir: str | Path) -> Manifest:
             f"{SCHEMA_VERSION}; {rebuild_hint(cache_dir)}"
         )
     return Manifest.from_json(raw, path, cache_dir)
+
+
+def fingerprint(inputs: Mapping[str, Any]) -> str:
+    """sha256 of the canonical JSON of everything a cache depends on."""
+    return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
+
+
+def fingerprint_inputs(manifest: Manifest) -> dict[str, Any] | None:
+    """What ``prepare`` hashed into ``manifest.fingerprint``, as the manifest records it, or
+    None for a cache built from recordings given in memory (no source files: their content
+    hashes, which the fingerprint covers, are not recorded)."""
+    if not manifest.sources:
+        return None
+    return {
+        "schema_version": manifest.schema_version,
+        "library_version": manifest.library.get("version"),
+        "source_kind": manifest.source.get("kind"),
+        "source_options": manifest.source.get("options"),
+        "sources": [{k: s.get(k) for k in ("name", "bytes", "sha256")} for s in manifest.sources],
+        "recording_contents": [],
+        "scenes": manifest.protocol["scenes"],
+        "lanes": manifest.protocol["lanes"],
+    }
 
 
 def write_manifest(manifest: Manifest, cache_dir: Path) -> Path:

@@ -12,7 +12,6 @@ import datetime
 import hashlib
 import inspect
 import io
-import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from sammp_ext.data.manifest import (
     SCHEMA_VERSION,
     Manifest,
     RecordingEntry,
+    fingerprint,
     read_manifest,
 )
 from sammp_ext.data.plausibility import DEFAULT_LIMITS, Limits, check_recording
@@ -143,11 +143,6 @@ def _recording_digest(recording: Recording) -> str:
     return digest.hexdigest()
 
 
-def fingerprint(inputs: Mapping[str, Any]) -> str:
-    """sha256 of the canonical JSON of everything a cache depends on."""
-    return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
-
-
 def lane_counts(recording: Recording, scenes: RecordingScenes, lanes: LanesConfig) -> np.ndarray:
     """(S,) int64 lane windows each scene gets: lanes within ``max_distance_m`` of the ego
     at t0, at most ``max_lanes`` (0 without centerlines)."""
@@ -197,7 +192,8 @@ class _SplitStats:
 
 def _up_to_date(out: Path, wanted: str) -> Manifest | None:
     """The existing manifest when ``out`` holds a complete cache with fingerprint ``wanted``
-    whose files are all there with the sizes and checksums its manifest records."""
+    whose files are all there with the sizes and checksums its manifest records, and whose
+    manifest's protocol is the one its files record (``verify_files``)."""
     if not (out / MANIFEST).is_file():
         return None
     try:
@@ -301,8 +297,9 @@ def _prepare(
     names: set[str] = set()
     warnings: list[str] = []
     items = iter(recordings() if callable(recordings) else recordings)
+    protocol = {"scenes": inputs["scenes"], "lanes": inputs["lanes"]}
     with (
-        CacheBuild(out) as build,
+        CacheBuild(out, protocol) as build,
         progress_bar(desc="scenes", unit="recording", disable=not progress) as bar,
     ):
         # Neither enumerate nor a tqdm-wrapped iterator: both hold the previous recording
@@ -333,7 +330,7 @@ def _prepare(
                 library={"name": "sammp-ext", "version": sammp_ext.__version__},
                 created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
                 fingerprint=wanted,
-                protocol={"scenes": inputs["scenes"], "lanes": inputs["lanes"]},
+                protocol=protocol,
                 source={"kind": source_kind, "options": inputs["source_options"]},
                 sources=described,
                 recordings=tuple(described_recordings),

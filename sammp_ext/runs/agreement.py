@@ -9,6 +9,11 @@ fingerprint and protocol). Whoever runs a trained model on a cache checks it her
 - ``check_same_data``: resuming a run needs the very cache it started on (same fingerprint).
 - ``check_lanes``: a lane model on a cache without centerlines would attend to no lane and
   silently become the base model; refused unless the caller allows it.
+- ``check_config_on_cache``: a run's config and the cache it trains on must agree on the
+  protocol keys (the config's values shape the model, the cache's the batches) and, for a
+  lane model, on the keys that decide which lane geometry the cache holds;
+  ``check_training_data`` makes it with the cache's own checks and ``check_lanes``, before a
+  run writes anything.
 """
 
 from __future__ import annotations
@@ -18,12 +23,16 @@ from pathlib import Path
 from typing import Any
 
 from sammp_ext.config import Config, keys_with
+from sammp_ext.data.cache import verify_files
 from sammp_ext.data.manifest import Manifest, read_manifest
 from sammp_ext.errors import SammpError
 from sammp_ext.runs.loading import TrainedModel
 
 # The [scenes] keys of the "protocol" role (sammp_ext.config): rate_hz, history, future.
 MODEL_PROTOCOL_KEYS = tuple(key.removeprefix("scenes.") for key in keys_with("protocol"))
+# The [lanes] keys that decide which lane geometry a cache holds (the lane model's tokens);
+# the lane-window keys are applied when batches are read, with the run's own values.
+LANE_GEOMETRY_KEYS = ("tokens", "estimate_centerlines")
 
 
 class DataMismatch(SammpError):
@@ -90,3 +99,47 @@ def check_run_on_cache(
     where = f"{what} {trained.checkpoint}"
     check_protocol(trained.protocol, manifest, cache, where)
     check_lanes(trained.config, manifest, cache, where, allow=allow_missing_lanes)
+
+
+def check_config_on_cache(config: Config, manifest: Manifest, cache: str | Path, what: str) -> None:
+    """Refuse to train ``config`` on ``cache`` (its ``manifest``) when a key of
+    ``MODEL_PROTOCOL_KEYS`` differs (the model forecasts ``scenes.future`` steps of
+    ``scenes.rate_hz`` from ``scenes.history`` points: the cache's scenes must be those), or,
+    for a lane model, a key of ``LANE_GEOMETRY_KEYS`` (the config would name lane tokens the
+    run never saw). The message names the key and both values."""
+    checked: list[tuple[str, str, Any, Any]] = [
+        ("scenes", key, config.scenes, manifest.scenes_config) for key in MODEL_PROTOCOL_KEYS
+    ]
+    if config.model.lanes:
+        checked += [
+            ("lanes", key, config.lanes, manifest.lanes_config) for key in LANE_GEOMETRY_KEYS
+        ]
+    for section, key, mine, theirs in checked:
+        ours, cached = getattr(mine, key), getattr(theirs, key)
+        if ours != cached:
+            raise DataMismatch(
+                f"{what}: {section}.{key} is {ours!r} in the config, but the cache {cache} was "
+                f"prepared with {section}.{key} = {cached!r}; expected the same (train on it "
+                f"with --set {section}.{key}={_toml(cached)}, or prepare a cache with "
+                f"{section}.{key} = {_toml(ours)})"
+            )
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return f'"{value}"' if isinstance(value, str) else str(value)
+
+
+def check_training_data(
+    config: Config, cache: str | Path, what: str, *, allow_missing_lanes: bool
+) -> Manifest:
+    """The checks a training run makes of its cache before it writes anything: the cache's
+    own (its manifest, its files' sizes, the protocol its files record:
+    ``sammp_ext.data.cache.verify_files``), ``check_config_on_cache`` and ``check_lanes``.
+    Returns the cache's manifest."""
+    manifest = read_manifest(cache)
+    verify_files(cache, manifest=manifest)
+    check_config_on_cache(config, manifest, cache, what)
+    check_lanes(config, manifest, cache, what, allow=allow_missing_lanes)
+    return manifest

@@ -36,7 +36,12 @@ from sammp_ext.errors import ConfigError, DataError, SammpError
 from sammp_ext.io import check_folder_path, folder_lock
 from sammp_ext.models import model_for
 from sammp_ext.progress import progress_bar
-from sammp_ext.runs.agreement import check_lanes, check_protocol, check_same_data, data_identity
+from sammp_ext.runs.agreement import (
+    check_protocol,
+    check_same_data,
+    check_training_data,
+    data_identity,
+)
 from sammp_ext.runs.checkpoint import (
     BEST,
     LAST,
@@ -519,8 +524,10 @@ def train(
     belongs to another model (or, to resume, another config), CheckpointError when it is
     missing or unreadable, DataMismatch (``sammp_ext.runs.agreement``) when a resumed run's cache
     is not the one it started on, when ``init``'s model was trained on scenes of another
-    rate, history or horizon, or when a lane model gets a cache without lanes (unless
-    ``allow_missing_lanes``).
+    rate, history or horizon, when the config's own scene rate, history or horizon (or a lane
+    model's lane tokens) are not the cache's, or when a lane model gets a cache without lanes
+    (unless ``allow_missing_lanes``); CacheError when the cache is damaged or its manifest
+    edited. The checks of the config against the cache come before anything is written.
     """
     cache = Path(data) if data is not None else Path(config.data.cache)
     run_dir = check_folder_path(
@@ -534,13 +541,18 @@ def train(
         # Small models on a loaded CPU: spinning thread pools can cost 10x (see docs/training.md)
         torch.set_num_threads(config.train.threads)
     with distributed(config.train.device) as ctx, contextlib.ExitStack() as held:
-        # Rank 0 locks the run folder for the whole run (one writer at a time), reads it and
-        # the init checkpoint; the others get what it found (or its error), so that only
-        # node 0 needs them.
+        # Rank 0 locks the run folder for the whole run (one writer at a time), checks the
+        # cache against the config (before anything is written: a refusal leaves no run
+        # folder, and the lock file goes with the lock), reads the run folder and the init
+        # checkpoint; the others get what it found (or its error), so that only node 0 needs
+        # them.
         found: tuple[_Start, SammpError | None] = (_Start(), None)
         if ctx.is_main:
             try:
                 held.enter_context(folder_lock(run_dir, "training run"))
+                check_training_data(
+                    config, cache, f"{run_dir}: train", allow_missing_lanes=allow_missing_lanes
+                )
                 found = (_find_start(run_dir, config, resume), None)
             except SammpError as exc:
                 found = (_Start(), exc)
@@ -554,7 +566,6 @@ def train(
             config = config.replace(**{"train.init": start.init_path})
         train_set, val_set = _open_datasets(cache, config)
         manifest = train_set.manifest
-        check_lanes(config, manifest, cache, f"{run_dir}: train", allow=allow_missing_lanes)
         if checkpoint is not None:
             check_same_data(checkpoint.data, manifest, cache, f"{run_dir}: --resume")
         check_protocol(start.init_data, manifest, cache, f"train.init {start.init_path}")
