@@ -1,7 +1,7 @@
 """The cache's fault suite: a truncated, bit-flipped, deleted or replaced file, or an edited
-manifest, is found (sizes on every open, checksums when prepare compares and with
-``prepare --verify``), reported with the file and the rebuild command, and rebuilt by the
-next prepare."""
+manifest, is found (by every read: sizes and checksums of what it reads; by prepare when it
+compares and with ``prepare --verify``), reported with the file and the rebuild command, and
+rebuilt by the next prepare."""
 
 from __future__ import annotations
 
@@ -59,13 +59,12 @@ FAULTS: dict[str, tuple[Callable[[Path], None], bool]] = {
 def test_a_damaged_file_is_found_named_and_rebuilt(tmp_path: Path, fault: str, name: str) -> None:
     out = tmp_path / "cache"
     assert _build(out) == 1
-    damage, by_size = FAULTS[fault]
+    damage, _ = FAULTS[fault]
     damage(out / name)
     with pytest.raises(CacheError, match=rf"{re.escape(str(out / name))}: .*--force"):
         verify_files(out, checksums=True)
-    if by_size:
-        with pytest.raises(CacheError, match=re.escape(str(out / name))):
-            SceneDataset(out, "train")
+    with pytest.raises(CacheError, match=re.escape(str(out / name))):  # by size or content
+        SceneDataset(out, "train")
     assert _build(out) == 1  # not "up to date": rebuilt
     verify_files(out, checksums=True)
     SceneDataset(out, "train")
