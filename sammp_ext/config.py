@@ -765,11 +765,14 @@ def load_config(path: str | Path | None, overrides: Iterable[Override] = ()) -> 
 
 
 def read_toml(path: Path, what: str) -> dict[str, Any]:
-    """The tables of a TOML file; a ConfigError naming it (as ``what``) if unreadable."""
+    """The tables of a TOML file (a UTF-8 byte-order mark, as some editors write, dropped); a
+    ConfigError naming it (as ``what``) if unreadable."""
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read {what}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text at byte {exc.start}; expected TOML") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
 

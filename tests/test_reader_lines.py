@@ -311,3 +311,29 @@ def test_a_bom_in_the_validation_list_and_simulation_json(tmp_path: Path) -> Non
     info.write_bytes(BOM + json.dumps(json.loads(info.read_text())).encode())
     (with_bom,) = read_sumo(folder)
     _same_recordings([plain], [with_bom])
+
+
+def test_a_bom_in_every_toml_file_reads_as_the_same_file(tmp_path: Path) -> None:
+    """Configs, ablation and experiment files go through config.read_toml, which drops a BOM
+    (tomllib itself refuses one: 'Invalid statement (at line 1, column 1)')."""
+    from sammp_ext.ablation.spec import load_ablation
+    from sammp_ext.config import load_config
+    from sammp_ext.experiments.interaction import load_interaction
+
+    folder = tmp_path / "configs" / "interaction"
+    folder.mkdir(parents=True)
+    config = (
+        'name = "tiny"\n[data]\nsource = "interaction"\nlocations = ["A"]\n[model]\nheads = 2\n'
+    )
+    experiment = (
+        'config = "configs/interaction/tiny.toml"\nout = "out"\nheld_out = ["B"]\n'
+        "seeds = [0, 1, 2]\n[variants.base.model]\nlanes = false\n"
+    )
+    ablation = 'base = "tiny.toml"\nseeds = [0]\n[grid]\nmodel.heads = [1, 2]\n'
+    files = {"tiny.toml": config, "exp.toml": experiment, "abl.toml": ablation}
+    for bom in (b"", BOM):
+        for name, text in files.items():
+            (folder / name).write_bytes(bom + text.encode())
+        assert load_config(folder / "tiny.toml").model.heads == 2
+        assert load_interaction(folder / "exp.toml").held_out == ("B",)
+        assert len(load_ablation(folder / "abl.toml").variants) == 2

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -44,7 +43,7 @@ from torch import Tensor
 
 from lanes.lanelet2 import read_lanelet2
 from sammp_ext.canvas import new_figure, save_png
-from sammp_ext.config import Config, load_config
+from sammp_ext.config import Config, load_config, read_toml
 from sammp_ext.data.batch import SceneBatch
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.data.prepare import prepare_from_config
@@ -106,10 +105,7 @@ def load_interaction(path: str | Path) -> InteractionExperiment:
     ``seeds``, ``[variants.NAME]`` tables of ``section.key = value`` overrides,
     ``trajectories``); a ConfigError names the file and the key."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the experiment file: {exc}") from exc
+    raw = read_toml(path, "the experiment file")
     known = {
         "description", "config", "held_out", "seeds", "variants", "out", "trajectories",
         "max_scenes",
