@@ -238,6 +238,21 @@ def test_midline_averages_at_both_boundaries_vertices() -> None:
     np.testing.assert_allclose(midline(left, right), [[0, 1], [2, 1], [10, 1]])
 
 
+def test_midline_of_bent_boundaries_is_shapelys_average_at_the_vertices() -> None:
+    """Both coordinates vary: the left boundary's vertices lie at t = 0, 5/11, 1 of its
+    length, the right one's at 0, 6/16, 1; the midline's points are, at the union of those
+    t, the average of shapely's points at that normalised distance on each boundary."""
+    left = np.array([[0.0, 0.0], [3.0, 4.0], [3.0, 10.0]])
+    right = np.array([[2.0, 0.0], [2.0, 6.0], [10.0, 12.0]])
+    t = [0.0, 6 / 16, 5 / 11, 1.0]
+    lines = [shapely.LineString(left), shapely.LineString(right)]
+    expected = [
+        0.5 * sum(np.array(line.interpolate(u, normalized=True).coords[0]) for line in lines)
+        for u in t
+    ]
+    np.testing.assert_allclose(midline(left, right), expected, atol=1e-12)
+
+
 # --- topology ---------------------------------------------------------------------------
 
 
