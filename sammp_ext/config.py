@@ -859,7 +859,10 @@ _ROLES_TEXT = (
     "**implementation**: it chooses how the same function is computed; any value loads any "
     "checkpoint, and a resumed or fine-tuned run may change it. **free in fine-tuning**: a "
     "fine-tuned run may change it, a resumed one may not. **resumable**: a resumed run may "
-    "change it. **protocol**: a trained model forecasts only on a cache of the same value."
+    "change it. **protocol**: a run trains, and a trained model forecasts, only on a cache "
+    "of the same value; the cache's value is not taken over: `sammp-ext train` stops before "
+    "it writes anything, naming the key, both values and the `--set` that agrees "
+    "(docs/cache.md, \"Training on a cache\")."
 )
 
 
