@@ -862,7 +862,7 @@ _ROLES_TEXT = (
     "change it. **protocol**: a run trains, and a trained model forecasts, only on a cache "
     "of the same value; the cache's value is not taken over: `sammp-ext train` stops before "
     "it writes anything, naming the key, both values and the `--set` that agrees "
-    "(docs/cache.md, \"Training on a cache\")."
+    '(docs/cache.md, "Training on a cache").'
 )
 
 

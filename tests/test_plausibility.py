@@ -55,7 +55,9 @@ def test_georeferenced_positions_keep_their_precision(tmp_path: Path) -> None:
 def test_a_coordinate_that_cannot_be_real_is_refused_with_row_and_column(tmp_path: Path) -> None:
     path = tmp_path / "t.csv"
     path.write_text("frame,vehicle_id,x,y\n1,1,0,0\n2,1,1e39,1\n")
-    with pytest.raises(DataError, match=r"t.csv: line 3: column 'x' is 1e\+39 m, expected a finite"):
+    with pytest.raises(
+        DataError, match=r"t.csv: line 3: column 'x' is 1e\+39 m, expected a finite"
+    ):
         list(read_tracks_file(path, hz=10.0))
     feet = tmp_path / "f.csv"
     feet.write_text("frame,vehicle_id,x,y\n1,1,0,0\n2,1,1e300,1\n")

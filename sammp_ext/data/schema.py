@@ -145,7 +145,8 @@ def make_tracks_table(
     if (vehicle_id < 0).any():
         i = int(np.flatnonzero(vehicle_id < 0)[0])
         raise DataError(
-            f"{source}: {row_word} {int(row_numbers[i])}: column 'vehicle_id' is {int(vehicle_id[i])}, "
+            f"{source}: {row_word} {int(row_numbers[i])}: column 'vehicle_id' is "
+            f"{int(vehicle_id[i])}, "
             "expected an id >= 0 (the splits are by id)"
         )
     for name, col in (("x", x), ("y", y)):
@@ -153,7 +154,8 @@ def make_tracks_table(
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise DataError(
-                f"{source}: {row_word} {int(row_numbers[i])}: column {name!r} is {float(col[i])!r} m, "
+                f"{source}: {row_word} {int(row_numbers[i])}: column {name!r} is "
+                f"{float(col[i])!r} m, "
                 f"expected a finite coordinate within +-{MAX_COORDINATE_M:g} m (the size of "
                 "the Earth; in other units than the reader's?)"
             )
