@@ -6,7 +6,8 @@ another orientation, gives the model the same inputs. The rotation is a function
 ego's history alone (vehicle 0 of the scene), so it needs no stored state: the model rotates
 its inputs, forecasts, and rotates the mixture back into the caller's frame.
 
-The heading is the ego's displacement over its last second (``RECENT_STEPS`` steps) when that
+The heading is the ego's displacement over its last ``RECENT_STEPS`` points (4 steps: 0.8 s at
+the NGSIM protocol's 5 Hz, 0.4 s at INTERACTION's 10 Hz) when that
 is at least ``MIN_RECENT_M``, else over its whole history when at least ``MIN_HISTORY_M``,
 else the sum of every vehicle's history displacement in the scene (the traffic's direction)
 when at least ``MIN_HISTORY_M``, else the direction of the lane segment nearest to the ego
@@ -20,7 +21,7 @@ import torch
 
 from sammp_ext.models.mixture import RHO_LIMIT, unpack
 
-RECENT_STEPS = 5  # 1 s at the protocol's 5 Hz
+RECENT_STEPS = 5  # points: the displacement over the last 4 steps (0.8 s at 5 Hz)
 MIN_RECENT_M = 1.0
 MIN_HISTORY_M = 0.5
 
