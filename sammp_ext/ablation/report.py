@@ -1,5 +1,7 @@
 """The ablation's results: one row per variant (mean and standard deviation over seeds),
-written as ``results.csv``, ``results.md`` and ``results.png``, each atomically.
+written as ``results.csv``, ``results.md`` and ``results.png``, each atomically, beside
+``base_config.toml``, the config every run starts from (``write_base_config``), which the
+report names with the command that trains one run.
 
 The standard deviation is the sample one (``ddof=1``); with one seed it is NaN.
 """
@@ -7,8 +9,10 @@ The standard deviation is the sample one (``ddof=1``); with one seed it is NaN.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
+import shlex
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, cast
@@ -16,17 +20,50 @@ from typing import Any, NamedTuple, cast
 import numpy as np
 
 from sammp_ext.ablation.record import SCENES_FILE, RunRecord, read_scene_sums, run_dir
-from sammp_ext.ablation.spec import Ablation, value_text
+from sammp_ext.ablation.spec import Ablation, Variant, value_text
+from sammp_ext.config import dumps, load_config
 from sammp_ext.io import atomic_write_text
 from sammp_ext.metrics import PAPER_HORIZONS_S
 from sammp_ext.metrics.registry import INDICATORS, indicator_named
 from sammp_ext.metrics.scores import Group
 
 CSV_FILE, MD_FILE, PLOT_FILE = "results.csv", "results.md", "results.png"
+BASE_CONFIG_FILE = "base_config.toml"
 GROUP: Group = "ego"  # the paper's protocol: only the ego vehicle is scored
 PLOTTED = ("mnll", "rmse")  # at the last horizon
 
 Row = dict[str, Any]
+
+
+def write_base_config(ablation: Ablation, out: Path) -> Path:
+    """``out/base_config.toml``: the ablation's base config with its common overrides (a
+    scenario's own keys, the file's ``[set]``, the caller's ``--set``) applied, written in
+    full. Loaded on its own with a variant's keys and ``train.seed`` (``train_command``) it
+    gives that run's config (``Ablation.config``, the name aside); the base file alone need
+    not."""
+    path = out / BASE_CONFIG_FILE
+    config = load_config(ablation.base, ablation.common)
+    common = ", ".join(f"{k} = {value_text(v)}" for k, v in ablation.common) or "nothing"
+    head = (
+        f"# The base config of ablation {ablation.name} ({ablation.path}): {ablation.base}\n"
+        f"# with {common} set; each run adds its variant's keys and train.seed.\n"
+    )
+    atomic_write_text(path, head + dumps(config))
+    return path
+
+
+def rebased(ablation: Ablation, base_config: Path) -> Ablation:
+    """The same ablation with ``base_config`` (``write_base_config``'s file) as its base and no
+    common overrides: the same runs, named by a file that reproduces them."""
+    return dataclasses.replace(ablation, base=base_config, common=())
+
+
+def train_command(config_path: Path, variant: Variant, seed: int) -> str:
+    """The command that trains one run of ``variant`` from ``write_base_config``'s file."""
+    words = ["sammp-ext", "train", str(config_path)]
+    for key, value in (*variant.overrides, ("train.seed", seed)):
+        words += ["--set", f"{key}={value_text(value)}"]
+    return shlex.join(words)
 
 
 def horizon_label(h: float) -> str:
@@ -263,14 +300,26 @@ def markdown_text(
     failures: Sequence[str],
     records: Sequence[RunRecord] = (),
     scene_sums: SceneSums | None = None,
+    base_config: Path | None = None,
 ) -> str:
+    """``results.md``. ``base_config``: ``write_base_config``'s file, which the text names
+    (with the command of one run) as the config every run starts from."""
     common = ", ".join(f"`{k} = {value_text(v)}`" for k, v in ablation.common) or "none"
     lines = [f"# Ablation `{ablation.name}`", ""]
     if ablation.description:
         lines += [ablation.description.strip(), ""]
+    seeds = ", ".join(map(str, ablation.seeds))
+    if base_config is None:
+        source = f"base config `{ablation.base}`, seeds {seeds}; set on every variant: {common}."
+    else:
+        example = ablation.variants[-1]
+        source = (
+            f"base config `{base_config}` (`{ablation.base}` with {common} set), seeds "
+            f"{seeds}; each run is that file with its variant's keys and `train.seed`, e.g. "
+            f"`{train_command(base_config, example, ablation.seeds[0])}`."
+        )
     lines += [
-        f"From `{ablation.path}`: base config `{ablation.base}`, seeds "
-        f"{', '.join(map(str, ablation.seeds))}; set on every variant: {common}.",
+        f"From `{ablation.path}`: {source}",
         "Test split, ego vehicle; mean ± sample standard deviation over the seeds that "
         "finished; training time is wall time per run.",
         "",
@@ -373,14 +422,15 @@ def scene_sums_of(records: Sequence[RunRecord], out: Path) -> dict[tuple[str, in
 def write_reports(
     ablation: Ablation, records: Sequence[RunRecord], out: Path, failures: Sequence[str] = ()
 ) -> tuple[list[Row], tuple[Path, Path, Path]]:
-    """Write ``results.csv``, ``results.md`` and ``results.png`` into ``out``; return the
-    rows and the three paths."""
+    """Write ``results.csv``, ``results.md``, ``results.png`` and ``base_config.toml`` into
+    ``out``; return the rows and the first three paths."""
     rows = summarize(ablation, records)
     horizons = horizons_of(records)
     paths = (out / CSV_FILE, out / MD_FILE, out / PLOT_FILE)
     atomic_write_text(paths[0], csv_text(rows))
+    base_config = write_base_config(ablation, out)
     sums = scene_sums_of(records, out)
-    text = markdown_text(ablation, rows, horizons, failures, records, sums)
+    text = markdown_text(ablation, rows, horizons, failures, records, sums, base_config)
     atomic_write_text(paths[1], text)
     plot(ablation, records, rows, paths[2])
     return rows, paths

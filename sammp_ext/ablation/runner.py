@@ -27,7 +27,14 @@ from sammp_ext.ablation.record import (
     write_record,
     write_scene_sums,
 )
-from sammp_ext.ablation.report import csv_text, horizons_of, summary_table, write_reports
+from sammp_ext.ablation.report import (
+    BASE_CONFIG_FILE,
+    csv_text,
+    horizons_of,
+    rebased,
+    summary_table,
+    write_reports,
+)
 from sammp_ext.ablation.spec import Ablation, EvaluateOptions
 from sammp_ext.config import Config, to_dict
 from sammp_ext.data.manifest import read_manifest
@@ -317,7 +324,10 @@ def _run_scenarios(
         )
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "ablation.toml", ablation.path.read_text())
-    md, png = write_overview(ablation, [(r.ablation, r.out, r.records) for r in results], out)
+    # each scenario named by the base config its runs were trained from (its folder's
+    # base_config.toml: the scenario's file with the ablation's overrides), not its file alone
+    parts = [(rebased(r.ablation, r.out / BASE_CONFIG_FILE), r.out, r.records) for r in results]
+    md, png = write_overview(ablation, parts, out)
     rows = [
         {"scenario": r.ablation.name.rsplit("/", 1)[-1], **row} for r in results for row in r.table
     ]
