@@ -267,6 +267,32 @@ def test_joint_metrics_summary() -> None:
     np.testing.assert_allclose(marginal["mr"], [0.0, 0.0])
 
 
+def test_scene_mr_counts_a_scene_with_one_of_three_agents_missed() -> None:
+    # one scene, three scored agents, K = 2, one step; heading 0, standing: thresholds 1 m.
+    # Mode 0 hits a and b and misses c (3 m); mode 1 misses all three (3 m each). The best
+    # mode misses 1 of 3 agents: min joint MR 1/3, and the scene counts as missed (1/3 > 0)
+    truth = np.zeros((1, 3, 1, 2))
+    pred = np.zeros((1, 3, 2, 1, 2))
+    pred[0, 2, 0, 0, 0] = 3.0
+    pred[0, :, 1, 0, 0] = 3.0
+    heading, speed = np.zeros((1, 3, 1)), np.zeros((1, 3, 1))
+    agent_mask = np.ones((1, 3), dtype=bool)
+    out = joint_metrics(
+        pred, truth, agent_mask, steps=[0], truth_heading=heading, truth_speed=speed
+    )
+    np.testing.assert_allclose(out["min_joint_mr"], [1.0 / 3.0])
+    np.testing.assert_allclose(out["scene_mr"], [1.0])
+    np.testing.assert_allclose(out["count"], [1.0])
+    np.testing.assert_array_equal(joint_scene_miss(pred, truth, heading, speed, agent_mask), [1.0])
+    # with c exact in mode 0 too, nobody is missed in the best mode: scene MR 0
+    pred[0, 2, 0, 0, 0] = 0.0
+    out = joint_metrics(
+        pred, truth, agent_mask, steps=[0], truth_heading=heading, truth_speed=speed
+    )
+    np.testing.assert_allclose(out["min_joint_mr"], [0.0])
+    np.testing.assert_allclose(out["scene_mr"], [0.0])
+
+
 # ---------------------------------------------------------------------------------------------
 # bad input
 

@@ -405,3 +405,66 @@ def test_routes_run_from_entries_to_exits_and_cover_the_ring(lmap: LaneletMap) -
     assert [c.length for c in lines[3:]] == pytest.approx([4 * (A + B), (A + B) + 18.0])
     with pytest.raises(ValueError, match="more than 4 routes"):
         lanelet_routes(lmap, max_routes=4)
+
+
+# --- where a path stops, the merge behind, nested chains (mutation pass L8-L10) ----------
+
+
+def test_a_path_stops_at_the_first_lanelet_that_reaches_the_length(lmap: LaneletMap) -> None:
+    point = np.array([RX, -(A + B) / 2])  # middle of lanelet 11: 12 m of it ahead
+    # 12 + 24 (lanelet 12) = 36 m ahead: that reaches lengths 34 and 35.5, so the path ends
+    # with 12 and does not take 13 (12 + 24 + 24 = 60) as well (36 itself is not tested: the
+    # lengths come through lat/lon and may land a hair either side of it)
+    for length in (34.0, 35.5):
+        paths = lanelet_paths(lmap, point, radius_m=1.0, length_m=length, behind_m=5.0)
+        assert [p.ids for p in paths] == [(11, 12), (11, 15)], length
+        assert paths[0].centerline.length == pytest.approx(2 * (A + B))
+    # 36.1 m needs 13
+    assert lanelet_paths(lmap, point, 1.0, 36.1, behind_m=5.0)[0].ids == (11, 12, 13)
+
+
+def _merge_map(tmp_path: Path) -> LaneletMap:
+    """Lanelet 3 runs +x from x = 0 to 20 (y 0..4); two lanelets merge into its start:
+    2 straight in +x from x = -20 (end heading (1, 0)), 1 slanted up from the lower left,
+    boundaries (-10, -6) -> (0, 4) and (-6, -10) -> (0, 0), centerline (-8, -8) -> (0, 2),
+    end heading (8, 10) / sqrt(164): its dot product with 3's start heading is 0.625."""
+    nodes: dict[int, tuple[float, float]] = {
+        1: (0, 0), 2: (20, 0), 3: (0, 4), 4: (20, 4), 5: (-20, 0), 6: (-20, 4),
+        7: (-10, -6), 8: (-6, -10),
+    }  # fmt: skip
+    ways: dict[int, tuple[list[int], str]] = {
+        101: ([3, 4], "line_thin"), 102: ([1, 2], "line_thin"),
+        103: ([6, 3], "line_thin"), 104: ([5, 1], "line_thin"),
+        105: ([7, 3], "line_thin"), 106: ([8, 1], "line_thin"),
+    }  # fmt: skip
+    lanelets: dict[int, tuple[int | None, int | None]] = {
+        3: (101, 102),
+        2: (103, 104),
+        1: (105, 106),
+    }
+    return read_lanelet2(_write(tmp_path, _osm(nodes, ways, lanelets), "merge.osm"))
+
+
+def test_at_a_merge_behind_the_predecessor_heading_the_same_way_is_taken(tmp_path: Path) -> None:
+    lm = _merge_map(tmp_path)
+    assert lm.predecessors(3) == (1, 2) and lm.successors(1) == lm.successors(2) == (3,)
+    assert not any(ll.left_flipped or ll.right_flipped for ll in lm.lanelets.values())
+    assert lm.lanelets[1].length == pytest.approx(np.hypot(8.0, 10.0))
+    point = np.array([5.0, 2.0])  # on lanelet 3, 5 m from its start: 5 < 10 behind
+    paths = lanelet_paths(lm, point, radius_m=1.0, length_m=10.0, behind_m=10.0)
+    # heading dot products 1.0 (lanelet 2) and 0.625 (lanelet 1): lanelet 2 is taken
+    assert [p.ids for p in paths] == [(2, 3)]
+    assert paths[0].s == pytest.approx(25.0) and paths[0].start == 3
+    assert paths[0].centerline.length == pytest.approx(40.0)
+
+
+def test_a_chain_inside_a_longer_one_is_dropped(lmap: LaneletMap) -> None:
+    # (10, 2) is where lanelet 1 ends and lanelet 2 starts: both are start lanelets. From 1,
+    # 0 m ahead, the chain takes 2 (10 m >= 5): (1, 2); from 2 (10 m ahead) it is (2,) alone,
+    # with nothing behind (behind_m 0), a contiguous run of (1, 2), so it is dropped
+    paths = lanelet_paths(lmap, np.array([10.0, 2.0]), radius_m=1.0, length_m=5.0, behind_m=0.0)
+    assert [p.ids for p in paths] == [(1, 2)]
+    assert paths[0].start == 1 and paths[0].s == pytest.approx(10.0)
+    # the same point as a batch, and a point inside lanelet 2 alone keeps (2,)
+    many = lanelet_paths_many(lmap, np.array([[10.0, 2.0], [15.0, 2.0]]), 1.0, 5.0, behind_m=0.0)
+    assert [[p.ids for p in ps] for ps in many] == [[(1, 2)], [(2,)]]
