@@ -39,6 +39,8 @@ seconds = 60.0
 warmup_s = 20.0
 demand_veh_h_lane = 1500.0
 bottleneck_speed_m_s = 10.0
+demand_levels = []
+bottleneck_levels = []
 [scenes]
 sample_stride = 10
 [lanes]
