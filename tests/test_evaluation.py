@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
+from typing import cast
 
 import numpy as np
 import pytest
@@ -17,6 +19,7 @@ from sammp_ext.data.dataset import SceneDataset, iter_batches
 from sammp_ext.data.prepare import prepare
 from sammp_ext.data.schema import Recording, make_tracks_table
 from sammp_ext.evaluation import EvaluationResult, evaluate, fit_baseline, format_table
+from sammp_ext.evaluation.scoring import _scene_hashes
 from sammp_ext.inference import load_model
 from sammp_ext.metrics import GROUPS, MetricAccumulator
 from sammp_ext.training import train
@@ -194,3 +197,24 @@ def test_format_table_layout(trained: tuple[Path, Path]) -> None:
     text = format_table(evaluate([run], cache=cache, split="val", progress=False))
     header = [line for line in text.splitlines() if line.startswith("| indicator")]
     assert header == ["| indicator | model | 1 s | 2 s | 3 s | 4 s | 5 s |"]
+
+
+def test_the_scene_hash_tells_apart_the_recording_the_ego_and_the_frame() -> None:
+    # four scenes, each pair differing in one field only: 0-1 the frame, 0-2 the ego, 0-3
+    # the recording; a hash that ignored any of them would give two equal values
+    scenes = SimpleNamespace(
+        recording_names=["a", "b"],
+        recording=np.array([0, 0, 0, 1]),
+        ego_id=np.array([5, 5, 6, 5], dtype=np.int64),
+        t0=np.array([100, 110, 100, 100], dtype=np.int64),
+    )
+    hashes = _scene_hashes(cast(SceneDataset, scenes))
+    assert hashes.dtype == np.uint64 and len(set(hashes.tolist())) == 4
+    # a function of the scene, not of its position: the same scenes reversed, hashes reversed
+    backwards = SimpleNamespace(
+        recording_names=["a", "b"],
+        recording=scenes.recording[::-1].copy(),
+        ego_id=scenes.ego_id[::-1].copy(),
+        t0=scenes.t0[::-1].copy(),
+    )
+    np.testing.assert_array_equal(_scene_hashes(cast(SceneDataset, backwards)), hashes[::-1])

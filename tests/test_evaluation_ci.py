@@ -12,10 +12,13 @@ import pytest
 import torch
 from synthetic_tracks import driving
 
+from sammp_ext.baselines import CVKalman
 from sammp_ext.cli import main
 from sammp_ext.config import LanesConfig, ScenesConfig
+from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.data.prepare import prepare
 from sammp_ext.evaluation import evaluate, format_table
+from sammp_ext.evaluation.scoring import _scene_hashes
 from sammp_ext.metrics import MetricAccumulator
 from sammp_ext.metrics.bootstrap import bootstrap_ratio_interval
 
@@ -109,3 +112,23 @@ def test_evaluate_reports_intervals_in_json_and_table(
     assert "ci must be 0" in capsys.readouterr().err
     plain = evaluate(cache=cache, baseline=True, progress=False)
     assert "ci_low" not in plain.as_json()["rows"]["cv"] and "bootstrap" not in format_table(plain)
+
+
+def test_resamples_are_recorded_only_with_intervals(cache: Path) -> None:
+    # a fixed CV filter (no fit) on one batch: what is recorded, not the scores, is tested
+    cv = CVKalman(q=(1.0, 1.0), r=(0.04, 0.04), dt=0.1)
+    plain = evaluate(cache=cache, baseline=cv, resamples=50, max_batches=1, progress=False)
+    assert plain.ci == 0.0 and plain.resamples == 0  # no interval: no resamples drawn
+    assert "ci" not in plain.as_json() and "resamples" not in format_table(plain)
+    both = evaluate(cache=cache, baseline=cv, ci=0.9, resamples=50, max_batches=1, progress=False)
+    assert both.ci == 0.9 and both.resamples == 50
+    assert both.as_json()["ci"] == {"level": 0.9, "resamples": 50, "over": "scenes"}
+
+
+def test_every_scene_of_a_split_has_its_own_hash(cache: Path) -> None:
+    # scenes every 10 frames: one ego gives several scenes, told apart only by their frame
+    dataset = SceneDataset(cache, "train")
+    pairs = set(zip(dataset.recording.tolist(), dataset.ego_id.tolist(), strict=True))
+    assert len(pairs) < len(dataset)
+    hashes = _scene_hashes(dataset)
+    assert hashes.dtype == np.uint64 and len(np.unique(hashes)) == len(dataset)
