@@ -162,3 +162,37 @@ def test_distinct_windows_merge_routes_that_part_beyond_the_window() -> None:
     # a window reaching past the fork keeps both routes
     _, _, index = windows.windows(origin, ahead_m=120.0, distinct_m=0.1, **common)
     assert sorted(index[0].tolist()) == [0, 1, 2]
+
+
+def test_distinct_windows_exactly_distinct_m_apart_are_one_token() -> None:
+    # two lanes 0.5 m apart (exact in float32): every point of their windows is 0.5 m from
+    # the other's, so they coincide at distinct_m = 0.5 (<=) and not at 0.49
+    lw = LaneWindows([_straight("a", 0.0), _straight("b", 0.5)])
+    origin = np.array([[0.0, 50.0]])
+    common = {"points": 5, "max_lanes": 2, "max_distance_m": 2.0}
+    pts, _, index = lw.windows(origin, **common)
+    assert index[0].tolist() == [0, 1]
+    np.testing.assert_array_equal(np.abs(pts[0, 1] - pts[0, 0]).max(-1), 0.5)
+    assert lw.windows(origin, distinct_m=0.5, **common)[2][0].tolist() == [0, -1]
+    assert lw.windows(origin, distinct_m=0.49, **common)[2][0].tolist() == [0, 1]
+
+
+def test_windows_that_meet_at_the_probed_points_but_part_between_stay_two() -> None:
+    # two zigzags, mirror images about x = 0: vertices every 5 m of arc (3, 4, 5 triangles),
+    # on x = 0 at arc 10, 20, 30 and at x = +3 (a) / -3 (b) at arc 15 and 25. The origin (0, 48)
+    # is the vertex at arc 20 of both; 5 points from -10 to +10 m land on the vertices: the
+    # two windows share their ends and middle (the points compared first) and lie 6 m apart
+    # at the other two, so they are two tokens
+    ys = [30.0, 40.0, 44.0, 48.0, 52.0, 56.0, 66.0]
+    zig = np.array([0.0, 0.0, 3.0, 0.0, 3.0, 0.0, 0.0])
+    a = Centerline.from_points("a", np.c_[zig, ys])
+    b = Centerline.from_points("b", np.c_[-zig, ys])
+    assert a.length == pytest.approx(40.0) and b.length == pytest.approx(40.0)
+    lw = LaneWindows([a, b])
+    common = {"behind_m": 10.0, "ahead_m": 10.0, "points": 5, "max_lanes": 2}
+    pts, mask, index = lw.windows(np.array([[0.0, 48.0]]), distinct_m=0.1, **common)
+    assert sorted(index[0].tolist()) == [0, 1] and mask[0].all()
+    want_a = np.c_[[0.0, 3.0, 0.0, 3.0, 0.0], [-8.0, -4.0, 0.0, 4.0, 8.0]]
+    np.testing.assert_allclose(pts[0, index[0].tolist().index(0)], want_a, atol=1e-5)
+    want_b = want_a * [-1.0, 1.0]
+    np.testing.assert_allclose(pts[0, index[0].tolist().index(1)], want_b, atol=1e-5)
