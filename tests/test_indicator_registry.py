@@ -212,3 +212,27 @@ def test_scores_refuse_inconsistent_parts() -> None:
         EvaluationResult((1.0,), (ModelScores("a", {}), ModelScores("a", {})))
     with pytest.raises(SammpError, match="no model 'b'"):
         EvaluationResult((1.0,), (ModelScores("a", {}),)).model("b")
+
+
+def test_each_set_indicator_reads_its_own_entries() -> None:
+    # min displacement, min mean displacement and the most probable one's displacement all
+    # differ, so an indicator reading another's entries gives another number (worked by hand)
+    errors = {
+        "min_de": np.array([[1.0, 2.0], [3.0, 4.0]]),
+        "min_ade": np.array([[0.5, 1.0], [1.5, 2.0]]),
+        "top_de": np.array([[2.0, 3.0], [4.0, 6.0]]),
+    }
+    acc = TrajectorySetAccumulator((0.2, 0.4), rate_hz=5.0, miss_threshold_m=2.0)
+    acc.update(errors, np.ones((2, 2), bool), ego=np.array([True, False]), all=np.ones(2, bool))
+    out = acc.result()
+    np.testing.assert_allclose(out["all"]["min_ade"], [1.0, 1.5])
+    np.testing.assert_allclose(out["all"]["min_fde"], [2.0, 3.0])
+    np.testing.assert_allclose(out["all"]["mr"], [0.5, 0.5])  # min_de > 2: agent 1 only
+    np.testing.assert_allclose(out["all"]["rmse"], [math.sqrt(10.0), math.sqrt(22.5)])
+    np.testing.assert_allclose(out["all"]["fde"], [3.0, 4.5])
+    # the ego (agent 0): a min displacement of exactly 2 m is not a miss
+    np.testing.assert_allclose(out["ego"]["min_ade"], [0.5, 1.0])
+    np.testing.assert_allclose(out["ego"]["min_fde"], [1.0, 2.0])
+    np.testing.assert_allclose(out["ego"]["mr"], [0.0, 0.0])
+    np.testing.assert_allclose(out["ego"]["rmse"], [2.0, 3.0])
+    np.testing.assert_allclose(out["ego"]["fde"], [2.0, 3.0])
