@@ -24,10 +24,9 @@ from sammp_ext.ablation.report import (
     train_command,
     write_base_config,
 )
-from sammp_ext.config import Config, LanesConfig, ScenesConfig, load_config, parse_override
-from sammp_ext.data.prepare import prepare
-from tests.synthetic_tracks import driving
+from sammp_ext.config import Config, load_config, parse_override
 from tests.test_ablation import BASE  # the same small model and training
+from tests.test_ablation_scenarios import write_scenario_ablation
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -61,14 +60,7 @@ CALLER = ("train.lr=0.003",)
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("report-config")
-    for name, seconds in (("road", 30.0), ("other", 24.0)):
-        cache = root / f"cache-{name}"
-        recording = driving(vehicles=30, seconds=seconds, centerlines=True)
-        prepare([recording], cache, ScenesConfig(sample_stride=10), LanesConfig(points=6),
-                sources=[], progress=False)  # fmt: skip
-        (root / f"{name}.toml").write_text(BASE.format(cache=cache))
-    (root / "where.toml").write_text(FILE)
-    return root
+    return write_scenario_ablation(root, {"road": 30.0, "other": 24.0}, 30, BASE, FILE)
 
 
 def _unnamed(config: Config) -> Config:

@@ -51,17 +51,25 @@ name = "two"
 """
 
 
+def write_scenario_ablation(
+    root: Path, roads: dict[str, float], vehicles: int, base: str, ablation: str
+) -> Path:
+    """``root`` holding a cache and a base config ``NAME.toml`` (``base`` formatted with its
+    cache) per road ``NAME`` of ``roads`` (its seconds of driving), and ``where.toml``."""
+    for name, seconds in roads.items():
+        cache = root / f"cache-{name}"
+        recording = driving(vehicles=vehicles, seconds=seconds, centerlines=True)
+        prepare([recording], cache, ScenesConfig(sample_stride=10), LanesConfig(points=6),
+                sources=[], progress=False)  # fmt: skip
+        (root / f"{name}.toml").write_text(base.format(cache=cache))
+    (root / "where.toml").write_text(ablation)
+    return root
+
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("scenarios")
-    for name, seconds in (("slow", 40.0), ("fast", 30.0)):
-        cache = root / f"cache-{name}"
-        recording = driving(vehicles=40, seconds=seconds, centerlines=True)
-        prepare([recording], cache, ScenesConfig(sample_stride=10), LanesConfig(points=6),
-                sources=[], progress=False)  # fmt: skip
-        (root / f"{name}.toml").write_text(BASE.format(cache=cache))
-    (root / "where.toml").write_text(FILE)
-    return root
+    return write_scenario_ablation(root, {"slow": 40.0, "fast": 30.0}, 40, BASE, FILE)
 
 
 def test_each_scenario_is_its_own_ablation(folder: Path) -> None:
