@@ -17,6 +17,7 @@ from sammp_ext.cli import main
 from sammp_ext.config import LanesConfig, ScenesConfig
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.data.prepare import prepare
+from sammp_ext.errors import SammpError
 from sammp_ext.evaluation import evaluate, format_table
 from sammp_ext.evaluation.scoring import _scene_hashes
 from sammp_ext.metrics import MetricAccumulator
@@ -132,3 +133,10 @@ def test_every_scene_of_a_split_has_its_own_hash(cache: Path) -> None:
     assert len(pairs) < len(dataset)
     hashes = _scene_hashes(dataset)
     assert hashes.dtype == np.uint64 and len(np.unique(hashes)) == len(dataset)
+
+
+def test_a_level_of_one_or_more_is_refused(tmp_path: Path) -> None:
+    # checked before the cache is opened: a 100% percentile interval is no interval
+    for level in (1.0, 1.5, -0.1):
+        with pytest.raises(SammpError, match="ci must be 0"):
+            evaluate(cache=tmp_path / "none", baseline=True, ci=level, progress=False)
