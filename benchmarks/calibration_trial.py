@@ -14,12 +14,14 @@ Reported: seconds per stage, the trial's total, and the total as a ratio to the 
 run. A trial with ``--repeats K`` costs K times this. Needs ../shared/data for the real
 side (else the simulation is compared with itself).
 
-Run: ``.venv/bin/python benchmarks/calibration_trial.py`` (``--repeat``, ``--out``).
+Run: ``.venv/bin/python benchmarks/calibration_trial.py`` (``--repeat``, ``--out``;
+``--seconds`` and ``--warmup`` shorten the simulated traffic: the tests' tiny run).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import subprocess
 import tempfile
@@ -49,8 +51,12 @@ def _timed(fn):  # type: ignore[no-untyped-def]
     return time.perf_counter() - start, value
 
 
-def report(repeat: int) -> str:
+def report(repeat: int, seconds: float | None = None, warmup: float | None = None) -> str:
     config = load_config(CONFIG).simulation
+    if seconds is not None:
+        config = dataclasses.replace(config, seconds=seconds)
+    if warmup is not None:
+        config = dataclasses.replace(config, warmup_s=warmup)
     width = load_config(REPO / "configs" / "us101_traffic.toml").lanes.lane_width_m
     times: dict[str, list[float]] = {k: [] for k in ("simulate", "sumo", "read", "stats")}
     real = None
@@ -92,24 +98,27 @@ def report(repeat: int) -> str:
         "",
         "| stage | seconds | vs the bare SUMO run |",
         "|---|---:|---:|",
-        f"| simulate (network, routes, SUMO) | {med['simulate']:.2f} | "
-        f"{med['simulate'] / med['sumo']:.2f} x |",
-        f"| read_sumo | {med['read']:.2f} | {med['read'] / med['sumo']:.2f} x |",
-        f"| traffic_stats (thin 12) + compare_stats | {med['stats']:.2f} | "
-        f"{med['stats'] / med['sumo']:.2f} x |",
-        f"| **trial** | **{total:.2f}** | **{total / med['sumo']:.2f} x** |",
-        f"| baseline: the sumo binary alone | {med['sumo']:.2f} | 1 |",
+        f"| simulate (network, routes, SUMO) | {med['simulate']:.3g} | "
+        f"{med['simulate'] / med['sumo']:.3g} x |",
+        f"| read_sumo | {med['read']:.3g} | {med['read'] / med['sumo']:.3g} x |",
+        f"| traffic_stats (thin 12) + compare_stats | {med['stats']:.3g} | "
+        f"{med['stats'] / med['sumo']:.3g} x |",
+        f"| **trial** | **{total:.3g}** | **{total / med['sumo']:.3g} x** |",
+        f"| baseline: the sumo binary alone | {med['sumo']:.3g} | 1 |",
     ]
     return "\n".join(lines)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     default = REPO / "benchmarks/results/calibration_trial.md"
     parser.add_argument("--out", type=Path, default=default)
-    args = parser.parse_args()
-    write_report("calibration_trial.py", report(args.repeat), args.out)
+    parser.add_argument("--seconds", type=float, help="recorded traffic [s] (default: config's)")
+    parser.add_argument("--warmup", type=float, help="warm-up [s] (default: the config's)")
+    args = parser.parse_args(argv)
+    body = report(args.repeat, args.seconds, args.warmup)
+    write_report("calibration_trial.py", body, args.out, argv)
 
 
 if __name__ == "__main__":

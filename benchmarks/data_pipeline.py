@@ -380,14 +380,14 @@ def report(work: Path, rows: int, batches: int) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rows", type=int, default=2_200_000, help="raw rows in all")
     parser.add_argument("--batches", type=int, default=300, help="loader batches timed")
     parser.add_argument("--work", type=Path, default=Path("/tmp/sammp-bench-data"))
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/data_pipeline.md")
     parser.add_argument("--phase", nargs="+", help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.phase:
         name, *rest = args.phase
         if name == "prepare":
@@ -398,7 +398,8 @@ def main() -> None:
             result = phase_loader(rest[0], int(rest[1]))
         print(json.dumps(result))
         return
-    write_report("data_pipeline.py", report(args.work, args.rows, args.batches), args.out)
+    body = report(args.work, args.rows, args.batches)
+    write_report("data_pipeline.py", body, args.out, argv)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import command_line
 from training_throughput import REPO, _workload  # the shared SUMO workload
 
 if TYPE_CHECKING:
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> None:
     settings = loader_settings(TrainConfig(num_workers=workers), device)
     cache = args.data or _workload(REPO / "configs" / "base.toml", args.work)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
-    print(f"Command: {' '.join(['.venv/bin/python', *sys.argv])}")
+    print(f"Command: {command_line('gpu_epoch.py', argv)}")
     print(
         f"Device: {name} ({device}), {args.threads} CPU thread(s), {settings.workers} loader "
         f"worker(s), {args.steps} timed steps after one warm-up; torch {torch.__version__}\n"

@@ -72,10 +72,10 @@ def reading(root: Path, location: str, repeats: int) -> tuple[list[str], int]:
         "",
         "| step | s | rows/s | ratio to the bare parse |",
         "|---|---:|---:|---:|",
-        f"| pyarrow.csv.read_csv (baseline) | {parse:.3f} | {rows / parse:,.0f} | 1.00 |",
-        f"| read_interaction (checks, tables, map) | {read:.3f} | {rows / read:,.0f} | "
+        f"| pyarrow.csv.read_csv (baseline) | {parse:.3g} | {rows / parse:,.0f} | 1.00 |",
+        f"| read_interaction (checks, tables, map) | {read:.3g} | {rows / read:,.0f} | "
         f"{read / parse:.2f} |",
-        f"| prepare (reading, scenes, cache) | {build:.3f} | {rows / build:,.0f} | "
+        f"| prepare (reading, scenes, cache) | {build:.3g} | {rows / build:,.0f} | "
         f"{build / parse:.2f} |",
     ]
     return lines, rows
@@ -112,15 +112,15 @@ def tokens(root: Path, location: str, scenes: int, sample: int, seed: int) -> li
     ]
     for name, seconds, per_scene in timings:
         lines.append(
-            f"| {name} | {seconds:.2f} | {scenes / seconds:,.0f} | {1e6 * seconds / scenes:.1f} "
-            f"| {per_scene:.2f} | {seconds / base:.2f} |"
+            f"| {name} | {seconds:.3g} | {scenes / seconds:,.0f} | {1e6 * seconds / scenes:.3g} "
+            f"| {per_scene:.2f} | {seconds / base:.3g} |"
         )
     some = origins[:sample]
     start = time.perf_counter()
     lanelet_paths_many(lanelet_map, some, 3.0, 40.0, behind_m=10.0)
     seconds = time.perf_counter() - start
     lines.append(
-        f"| lanelet_paths_many per point ({sample:,} points) | {seconds:.2f} | "
+        f"| lanelet_paths_many per point ({sample:,} points) | {seconds:.3g} | "
         f"{sample / seconds:,.0f} | {1e6 * seconds / sample:.1f} | | "
         f"{(seconds / sample) / (base / scenes):.2f} |"
     )
@@ -149,7 +149,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         ]
     )
     if args.out is not None:
-        write_report("interaction.py", body, args.out)
+        write_report("interaction.py", body, args.out, argv)
     else:
         print(body)
 

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import command_line
 from training_throughput import REPO, _workload  # the shared SUMO workload
 
 
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     if 0 not in counts:
         counts.insert(0, 0)
     cache = args.data or _workload(REPO / "configs" / "base.toml", args.work)
-    print(f"Command: {' '.join(['.venv/bin/python', *sys.argv])}")
+    print(f"Command: {command_line('loader_workers.py', argv)}")
     print(
         f"Cache {cache}; {usable_cores()} usable CPU cores; batches of {args.batch_size} with "
         f"lanes, {args.batches} timed after {args.warmup}; prefetch {args.prefetch}\n"

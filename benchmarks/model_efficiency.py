@@ -32,6 +32,7 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+from report import command_line
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -299,7 +300,7 @@ def main(argv: list[str] | None = None) -> None:
             )
         )
 
-    print(f"Command: {' '.join(['.venv/bin/python', *sys.argv])}")
+    print(f"Command: {command_line('model_efficiency.py', argv)}")
     print(
         f"Config: feature_size {config.feature_size}, heads {config.heads}, n_mix {config.n_mix}, "
         f"H {h}, T {t}, training batch {args.batch} scenes x {args.vehicles} vehicles, "

@@ -142,14 +142,14 @@ def report(rows: int, repeat: int) -> str:
     ]
     for name, (wall, cpu) in timed.items():
         lines.append(
-            f"| traffic_stats, {name} | {rate(wall)} ({rate(cpu)}) | {wall:.3f} s "
+            f"| traffic_stats, {name} | {rate(wall)} ({rate(cpu)}) | {wall:.3g} s "
             f"| {wall / argsort[0]:.1f} x | {wall / lexsort[0]:.2f} x | >= 1,000,000 rows/s |"
         )
     lines += [
-        f"| baseline: numpy.argsort of {n:,} float64 | {rate(argsort[0])} | {argsort[0]:.3f} s "
+        f"| baseline: numpy.argsort of {n:,} float64 | {rate(argsort[0])} | {argsort[0]:.3g} s "
         "| 1 | | |",
         f"| baseline: numpy.lexsort by (frame, lane, y) | {rate(lexsort[0])} "
-        f"| {lexsort[0]:.3f} s | | 1 | |",
+        f"| {lexsort[0]:.3g} s | | 1 | |",
     ]
     if SHARED.is_file():
         real = load_recordings_for_stats(SHARED, source="tracks")
@@ -157,18 +157,18 @@ def report(rows: int, repeat: int) -> str:
         wall, cpu = best(lambda: traffic_stats(real), repeat)
         lines.append(
             f"| traffic_stats, real NGSIM US-101 subset ({m:,} rows, 3 recordings, bands) "
-            f"| {m / wall:,.0f} ({m / cpu:,.0f}) | {wall:.3f} s | | | |"
+            f"| {m / wall:,.0f} ({m / cpu:,.0f}) | {wall:.3g} s | | | |"
         )
     return "\n".join(lines)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rows", type=int, default=1_500_000, help="synthetic rows")
     parser.add_argument("--repeat", type=int, default=5, help="runs per measure (best kept)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/stats_throughput.md")
-    args = parser.parse_args()
-    write_report("stats_throughput.py", report(args.rows, args.repeat), args.out)
+    args = parser.parse_args(argv)
+    write_report("stats_throughput.py", report(args.rows, args.repeat), args.out, argv)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ import ot
 import torch
 from ot.batch import solve_batch
 from ot.lp.emd_wrap import emd_c
+from report import command_line
 
 from sammp_ext.config import ModelConfig
 from sammp_ext.models import build_model
@@ -103,7 +104,7 @@ def model_job(config: ModelConfig, agents: int, horizon: int) -> Callable[[], ob
         with torch.inference_mode():
             for h in batches:
                 b = len(h)
-                model(
+                model.forecast(
                     h,
                     torch.ones(b, VEHICLES, HISTORY, dtype=torch.bool),
                     torch.ones(b, VEHICLES, dtype=torch.bool),
@@ -128,14 +129,17 @@ def jit_times() -> list[tuple[str, float, float]]:
     return rows
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=4000, help="agents of the batched runs")
     parser.add_argument("--pot-agents", type=int, default=400, help="agents of the ot.emd run")
     parser.add_argument("--workers", type=int, default=2, help="threads of the parallel run")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+    parser.add_argument(
+        "--no-jit", action="store_true", help="skip the compile times (a fresh compile: ~1 min)"
+    )
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
 
     mixtures = synthetic_set(args.agents, seed=args.seed, role_swap=0.1).mixtures
@@ -212,9 +216,9 @@ def main() -> None:
     batch_err = float(np.median(np.abs((res.plan * cost[:kb]).sum(axis=(1, 2)) - exact)))
     stats = emd_batch(a[:k], b[:k], cost[:k])[2]
     load1 = os.getloadavg()[0]
-    jit = jit_times()
+    jit = [] if args.no_jit else jit_times()
 
-    print(f"`.venv/bin/python benchmarks/tracking.py {' '.join(sys.argv[1:])}`\n")
+    print(f"`{command_line('tracking.py', argv)}`\n")
     print(
         f"{platform.machine()}, {os.cpu_count()} cores, numpy {np.__version__}, numba "
         f"{numba.__version__}, POT {ot.__version__}, torch {torch.__version__}; load average "
@@ -240,6 +244,8 @@ def main() -> None:
         f"\nemd_batch on {k} problems: {stats.pivots / k:.2f} pivots per problem "
         f"(at most {stats.max_pivots}), {stats.fallbacks} handed to ot.emd"
     )
+    if not jit:
+        return
     print("\n| fresh process (kernels) | import s | first call s (4 agents) |\n|---|---|---|")
     for label, imported, first in jit:
         print(f"| {label} | {imported:.2f} | {first:.2f} |")

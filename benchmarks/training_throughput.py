@@ -24,13 +24,12 @@ of your own instead. Run: ``.venv/bin/python benchmarks/training_throughput.py``
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
+from report import command_line
 
 REPO = Path(__file__).resolve().parents[1]
 WORKLOAD = [
@@ -142,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     overhead = 100.0 * (b_rate / l_rate - 1.0)
 
     m = config.model
-    print(f"command: {shlex.join([sys.executable, *sys.argv])}")
+    print(f"command: {command_line('training_throughput.py', argv)}")
     print(
         f"device: {device} ({torch.get_num_threads()} threads); model: "
         f"{'lanes' if m.lanes else 'base'} feature_size={m.feature_size} heads={m.heads} "

@@ -301,7 +301,7 @@ def save_figure(fig: plt.Figure, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
@@ -315,7 +315,7 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=4000, help="test scenes of --run")
     parser.add_argument("--min-weight", type=float, default=0.02, help="pruning threshold")
     parser.add_argument("--no-synthetic", action="store_true", help="only the runs")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     print(f"`benchmarks/trajectory_comparison.py --agents {args.agents} --seed {args.seed}`\n")
     if args.run:
         if args.data is None:

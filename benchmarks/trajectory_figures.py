@@ -93,10 +93,10 @@ def panel_split(ax: plt.Axes) -> None:
     ax.set_xlim(-6, 2)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/figures/trajectories_mechanics.png"))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     fig, axes = plt.subplots(1, 4, figsize=(13, 4.2))
     panel_modes(axes[0])
     panel_swap(axes[1], None, "(b) abrupt weight swap, no gate")
