@@ -152,3 +152,17 @@ def test_errors_name_the_file_and_the_value(tmp_path: Path) -> None:
     (folder / "simulation.json").write_text(json.dumps(info))
     with pytest.raises(DataError, match=r"simulation\.json: missing key 'hz'"):
         list(read_sumo(folder))
+
+
+def test_steps_without_vehicles_are_skipped_but_an_empty_value_is_an_error(tmp_path: Path) -> None:
+    """SUMO writes a step before the first vehicle (a zero warm-up) as a row of its time alone."""
+    empty_steps = [(t, None, None, None, None, None) for t in (0.0, 0.1)]
+    plain = list(read_sumo(_folder(tmp_path / "plain", ROWS)))
+    early = list(read_sumo(_folder(tmp_path / "early", [*empty_steps, *ROWS])))
+    assert [r.name for r in early] == [r.name for r in plain]
+    for a, b in zip(early, plain, strict=True):
+        assert_same_table(a.tracks, b.tracks)
+    half = [(5.3, None, 5.0, 105.0, "car", "a_1")]  # a vehicle's row without its id
+    folder = _folder(tmp_path / "half", [*ROWS, *half])
+    with pytest.raises(DataError, match=r"fcd\.parquet: row \d+: column 'id' is empty"):
+        list(read_sumo(folder))

@@ -25,6 +25,7 @@ from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from lanes import Centerline
@@ -80,6 +81,13 @@ def _read_fcd(path: Path) -> pa.Table:
         table = pq.read_table(path, columns=list(FCD_COLUMNS), read_dictionary=strings)
     except (OSError, pa.ArrowInvalid) as exc:
         raise DataError(f"{path}: cannot read the FCD parquet file: {exc}") from exc
+    # SUMO writes a step without vehicles (before the first one enters) as a row holding only
+    # its time: no vehicle, not an empty value
+    no_vehicle = pc.is_null(table["id"])
+    for name in FCD_COLUMNS[2:]:  # x, y, type, lane
+        no_vehicle = pc.and_(no_vehicle, pc.is_null(table[name]))
+    if pc.any(no_vehicle).as_py():
+        table = table.filter(pc.invert(no_vehicle))
     if table.num_rows == 0:
         raise DataError(f"{path}: no rows; expected vehicles after the warm-up")
     for name in FCD_COLUMNS:
