@@ -631,6 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="the paper's table for runs and the CV baseline")
     _add_lanes_arg(p)
     p.add_argument("runs", nargs="*", type=Path, help="run folders or checkpoint files")
+    _add_model_arg(p, many=True)
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument("--baseline", choices=["cv"], default=None, help="add the CV Kalman row")
@@ -671,7 +672,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("track", help="OT trajectories of a run's forecasts -> parquet")
     _add_lanes_arg(p)
-    p.add_argument("run", type=Path, help="run folder or checkpoint file")
+    p.add_argument("run", type=Path, nargs="?", help="run folder or checkpoint file")
+    _add_model_arg(p, many=False)
     p.add_argument("--data", type=Path, required=True, help="scene cache")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     _add_out(p, "output .parquet file", folder=False, required=True)
@@ -684,7 +686,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="figures: attention, density, trajectories, curves")
     _add_lanes_arg(p)
     p.add_argument("kind", choices=["attention", "density", "trajectories", "curves"])
-    p.add_argument("runs", nargs="+", type=Path, help="run folder(s); several for curves")
+    p.add_argument("runs", nargs="*", type=Path, help="run folder(s); several for curves")
+    _add_model_arg(p, many=True)
     p.add_argument("--data", type=Path, default=None, help="scene cache (not for curves)")
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument(
@@ -701,7 +704,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_plot)
 
     p = sub.add_parser("predict", help="forecast the vehicles of a tracks file")
-    p.add_argument("run", type=Path, help="run folder or checkpoint file")
+    p.add_argument("run", type=Path, nargs="?", help="run folder or checkpoint file")
+    _add_model_arg(p, many=False)
     p.add_argument("--tracks", type=Path, required=True, help="tracks file (CSV or parquet)")
     _add_out(p, "output .parquet", folder=False, required=True)
     p.add_argument("--hz", type=POSITIVE_NUMBER, default=10.0, help="frame rate of the tracks file")
@@ -715,6 +719,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recording", default=None, help="recording to use if several")
     p.add_argument("--device", default="cpu")
     p.set_defaults(handler=_predict)
+
+    p = sub.add_parser("models", help="the shipped models: names, training data, cards")
+    p.set_defaults(handler=_models)
 
     p = sub.add_parser("ablate", help="train and evaluate every variant x seed of an ablation")
     p.add_argument("file", type=Path, help="e.g. configs/ablations/heads.toml (docs/ablations.md)")
@@ -771,10 +778,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_model_arg(p: argparse.ArgumentParser, *, many: bool) -> None:
+    p.add_argument(
+        "--model",
+        action="append" if many else "store",
+        default=None,
+        metavar="NAME",
+        help="a shipped model (sammp-ext models) in place of a run folder"
+        + ("; repeat for several" if many else ""),
+    )
+
+
+def _resolve_models(args: argparse.Namespace) -> None:
+    """``--model NAME`` becomes the shipped model's checked checkpoint file, where a command
+    takes run folders: added to ``runs``, or as the one ``run`` (given one way, not both)."""
+    if not hasattr(args, "model"):
+        return
+    from sammp_ext.runs.pretrained import pretrained_path
+
+    if hasattr(args, "runs"):
+        args.runs = [*args.runs, *(pretrained_path(name) for name in args.model or [])]
+        if not args.runs and args.command == "plot":
+            raise SammpError("give a run folder or --model NAME")
+        return
+    if (args.run is None) == (args.model is None):
+        raise SammpError("give a run folder or --model NAME (one of them)")
+    if args.model is not None:
+        args.run = pretrained_path(args.model)
+
+
+def _models(args: argparse.Namespace) -> int:
+    from sammp_ext.runs.pretrained import models_table
+
+    print(models_table())
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_outputs(args)
+        _resolve_models(args)
         return cast(int, args.handler(args))
     except SammpError as exc:
         print(f"sammp-ext {args.command}: error: {exc}", file=sys.stderr)
