@@ -132,60 +132,196 @@ def _check_history(hist: np.ndarray, hist_mask: np.ndarray) -> tuple[np.ndarray,
 
 
 def _propagate(
-    state: tuple[np.ndarray, ...], t: np.ndarray | float, q: np.ndarray
+    state: tuple[np.ndarray | float, ...], t: np.ndarray | float, q: np.ndarray
 ) -> tuple[np.ndarray, ...]:
-    """Predict ``(p, v, Ppp, Ppv, Pvv)`` (each ``(..., A)``) forward by ``t`` seconds."""
+    """Predict ``(p, v, Ppp, Ppv, Pvv)`` (arrays that broadcast together) forward by ``t``
+    seconds."""
     p, v, a, b, c = state
     return (
-        p + v * t,
-        v,
-        a + 2 * b * t + c * t**2 + q * t**3 / 3,
-        b + c * t + q * t**2 / 2,
-        c + q * t,
+        np.asarray(p + v * t),
+        np.asarray(v),
+        np.asarray(a + 2 * b * t + c * t**2 + q * t**3 / 3),
+        np.asarray(b + c * t + q * t**2 / 2),
+        np.asarray(c + q * t),
     )
+
+
+# Agents of one observation pattern are filtered as a block when there are this many; those
+# of rarer patterns together, each step selecting per agent.
+_BLOCK_MIN = 64
+
+
+class _Patterns:
+    """The observation patterns of N histories (``valid (N, H)`` bool).
+
+    What the filter does at a step (propagate, update, start from the first two points, keep
+    the first), its gains, covariances and times depend on which points of a history are
+    observed, not on their values. So they are computed once per distinct pattern (``G``
+    rows: a few dozen where agents are seen at every point or from some point on), and only
+    the means per agent, for the agents of a frequent pattern as one block with that
+    pattern's schedule. The arithmetic is that of the filter run on every agent, on the same
+    numbers, so the floats are the same.
+    """
+
+    def __init__(self, valid: np.ndarray, block_min: int = _BLOCK_MIN) -> None:
+        N, H = valid.shape
+        self.n_agents = N
+        if N:
+            _, first, inverse = np.unique(
+                np.packbits(valid, axis=1), axis=0, return_index=True, return_inverse=True
+            )
+            self.valid = valid[first]  # (G, H)
+            self.inverse = inverse.reshape(-1).astype(np.int64)  # (N,)
+        else:
+            self.valid, self.inverse = valid[:0], np.zeros(0, np.int64)
+        # The points observed before each step, counted up to 2 (the filter's state).
+        self.before = np.minimum(np.cumsum(self.valid, axis=1) - self.valid, 2)  # (G, H)
+        seen = self.before[:, -1] + self.valid[:, -1] if H else np.zeros(len(self.valid))
+        self.single = seen == 1  # (G,)
+        counts = np.bincount(self.inverse, minlength=len(self.valid))
+        by_pattern = np.split(np.argsort(self.inverse, kind="stable"), np.cumsum(counts)[:-1])
+        self.blocks = [(g, rows) for g, rows in enumerate(by_pattern) if len(rows) >= block_min]
+        rest = [rows for rows in by_pattern if 0 < len(rows) < block_min]
+        self.rest = np.sort(np.concatenate(rest)) if rest else np.zeros(0, np.int64)
+        g = self.inverse[self.rest]
+        self.rest_pattern = g
+        # The rarer patterns' schedule per agent (R, H).
+        self.rest_propagate = (self.before >= 2)[g]
+        self.rest_update = ((self.before >= 2) & self.valid)[g]
+        self.rest_start = ((self.before == 1) & self.valid)[g]
+        self.rest_first = ((self.before == 0) & self.valid)[g]
+
+    def pattern_filter(
+        self, q: np.ndarray, r: np.ndarray, dt: float, v0_std: float
+    ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray, np.ndarray]:
+        """Per pattern: the covariances ``(Ppp, Ppv, Pvv)`` at the last history time, each
+        ``(G, A)``; the gains of the position and the velocity at each update ``(G, H, A)``
+        and the time since the first point at each step ``(G, H, 1)``."""
+        G, H = self.valid.shape
+        A = q.shape[0]
+        a, b, c = (np.zeros((G, A)) for _ in range(3))
+        tau = np.zeros((G, 1))
+        gain_p, gain_v, taus = np.zeros((G, H, A)), np.zeros((G, H, A)), np.zeros((G, H, 1))
+        for h in range(H):
+            ok, seen = self.valid[:, h], self.before[:, h]
+            if h > 0:
+                moved = _propagate((0.0, 0.0, a, b, c), dt, q)[2:]
+                a, b, c = _select(seen >= 2, moved, (a, b, c))
+                tau = tau + np.where(seen[:, None] == 1, dt, 0.0)
+            # Rows not selected below may divide by zero; np.where discards them.
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = a + r
+                gain_p[:, h], gain_v[:, h] = a / s, b / s
+                updated = (a * r / s, b * r / s, c - b * b / s)
+                # Diffuse start at the second observed point.
+                started = (r + np.zeros_like(a), r / tau, 2 * r / tau**2 + q * tau / 3)
+            taus[:, h] = tau
+            a, b, c = _select((seen >= 2) & ok, updated, (a, b, c))
+            a, b, c = _select((seen == 1) & ok, started, (a, b, c))
+        # Patterns seen once: velocity 0 +- v0_std at their only point, propagated to now.
+        zeros = np.zeros((G, A))
+        once = _propagate((0.0, 0.0, r + zeros, zeros, v0_std**2 + zeros), tau, q)[2:]
+        return _select(self.single, once, (a, b, c)), gain_p, gain_v, taus
+
+
+class _Histories:
+    """Measurements ``z (N, H, A)`` grouped by their ``_Patterns``, ready to filter for any
+    noise (the fit filters the same histories for every trial of ``q`` and ``r``)."""
+
+    def __init__(self, z: np.ndarray, patterns: _Patterns) -> None:
+        self.patterns = patterns
+        # Each block's steps as contiguous (H, n, A) arrays.
+        self.blocks = [
+            np.ascontiguousarray(z[rows].transpose(1, 0, 2)) for _, rows in patterns.blocks
+        ]
+        self.rest = z[patterns.rest]
+        self.shape = z.shape
+
+    def filter(self, q: np.ndarray, r: np.ndarray, dt: float, v0_std: float) -> _Filtered:
+        """The filtered state at the last history time (``q`` and ``r`` ``(A,)``)."""
+        pat = self.patterns
+        cov, gain_p, gain_v, taus = pat.pattern_filter(q, r, dt, v0_std)
+        N, _, A = self.shape
+        p, v = np.zeros((N, A)), np.zeros((N, A))
+        for (g, rows), zt in zip(pat.blocks, self.blocks, strict=True):
+            p[rows], v[rows] = self._block(g, zt, gain_p[g], gain_v[g], taus[g], dt)
+        if len(pat.rest):
+            p[pat.rest], v[pat.rest] = self._rest(gain_p, gain_v, taus, dt)
+        return _Filtered(p, v, cov, pat.inverse)
+
+    def _block(
+        self,
+        g: int,
+        zt: np.ndarray,
+        gain_p: np.ndarray,
+        gain_v: np.ndarray,
+        taus: np.ndarray,
+        dt: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Means ``(n, A)`` of the agents of pattern ``g`` (``zt (H, n, A)``), by its
+        schedule."""
+        pat = self.patterns
+        p = v = z0 = np.zeros(zt.shape[1:])
+        for h in range(zt.shape[0]):
+            seen = pat.before[g, h]
+            if h > 0 and seen >= 2:
+                p = p + v * dt
+            if not pat.valid[g, h]:
+                continue
+            zh = zt[h]
+            if seen >= 2:
+                innovation = zh - p
+                p, v = p + gain_p[h] * innovation, v + gain_v[h] * innovation
+            elif seen == 1:
+                p, v = zh, (zh - z0) / taus[h]
+            else:
+                z0 = zh
+        if pat.single[g]:
+            p, v = z0 + 0.0, np.zeros_like(z0)
+        return p, v
+
+    def _rest(
+        self, gain_p: np.ndarray, gain_v: np.ndarray, taus: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Means ``(R, A)`` of the agents of the rarer patterns, each step selecting what
+        every agent's pattern does."""
+        pat, z = self.patterns, self.rest
+        g = pat.rest_pattern
+        gp, gv, ta = gain_p[g], gain_v[g], taus[g]
+        p, v, z0 = np.zeros(z[:, 0].shape), np.zeros(z[:, 0].shape), np.zeros(z[:, 0].shape)
+        for h in range(z.shape[1]):
+            zh = z[:, h]
+            if h > 0:
+                p = np.where(pat.rest_propagate[:, h, None], p + v * dt, p)
+            innovation = zh - p
+            with np.errstate(divide="ignore", invalid="ignore"):
+                p_upd, v_upd = p + gp[:, h] * innovation, v + gv[:, h] * innovation
+                v_start = (zh - z0) / ta[:, h]
+            update, start = pat.rest_update[:, h, None], pat.rest_start[:, h, None]
+            p = np.where(update, p_upd, np.where(start, zh, p))
+            v = np.where(update, v_upd, np.where(start, v_start, v))
+            z0 = np.where(pat.rest_first[:, h, None], zh, z0)
+        single = pat.single[g][:, None]
+        return np.where(single, z0 + 0.0, p), np.where(single, 0.0, v)
+
+
+@dataclass(frozen=True)
+class _Filtered:
+    """The filtered state: means ``p, v (N, A)`` per agent, covariances ``Ppp, Ppv, Pvv
+    (G, A)`` per pattern, ``inverse (N,)`` each agent's pattern."""
+
+    p: np.ndarray
+    v: np.ndarray
+    cov: tuple[np.ndarray, ...]
+    inverse: np.ndarray
 
 
 def _filter(
     z: np.ndarray, valid: np.ndarray, q: np.ndarray, r: np.ndarray, dt: float, v0_std: float
-) -> tuple[np.ndarray, ...]:
-    """Filtered state ``(p, v, Ppp, Ppv, Pvv)``, each ``(N, A)``, at the last history time.
-
-    ``z (N, H, A)`` measurements, ``valid (N, H)``, ``q`` and ``r`` ``(A,)``. The loop runs
-    over the H history steps; every operation inside is vectorised over agents.
-    """
-    N, H, A = z.shape
-    state = tuple(np.zeros((N, A)) for _ in range(5))
-    z0 = np.zeros((N, A))  # the first observed point, until the second arrives
-    tau = np.zeros((N, 1))  # time since the first observed point
-    seen = np.zeros(N, dtype=np.int64)  # observed points so far, counted up to 2
-    for h in range(H):
-        ok = valid[:, h]
-        if h > 0:
-            state = _select(seen >= 2, _propagate(state, dt, q), state)
-            tau = tau + np.where(seen[:, None] == 1, dt, 0.0)
-        zh = z[:, h]
-        # Rows not selected below may divide by zero; np.where discards them.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            p, v, a, b, c = state
-            s = a + r
-            innovation = zh - p
-            updated = (
-                p + a / s * innovation,
-                v + b / s * innovation,
-                a * r / s,
-                b * r / s,
-                c - b * b / s,
-            )
-            # Diffuse start at the second observed point.
-            started = (zh, (zh - z0) / tau, r + 0 * zh, r / tau, 2 * r / tau**2 + q * tau / 3)
-        state = _select((seen >= 2) & ok, updated, state)
-        state = _select((seen == 1) & ok, started, state)
-        z0 = np.where(((seen == 0) & ok)[:, None], zh, z0)
-        seen = seen + (ok & (seen < 2))
-    # Agents seen once: velocity 0 +- v0_std at their only point, propagated to now.
-    zeros = np.zeros_like(z0)
-    single = _propagate((z0, zeros, r + zeros, zeros, v0_std**2 + zeros), tau, q)
-    return _select(seen == 1, single, state)
+) -> _Filtered:
+    """Filtered state at the last history time: ``z (N, H, A)`` measurements, ``valid
+    (N, H)``, ``q`` and ``r`` ``(A,)``."""
+    return _Histories(z, _Patterns(valid)).filter(q, r, dt, v0_std)
 
 
 def _select(
@@ -195,44 +331,71 @@ def _select(
     return tuple(np.where(rows[:, None], n, o) for n, o in zip(new, old, strict=True))
 
 
-def _predictive(
-    state: tuple[np.ndarray, ...], q: np.ndarray, r: np.ndarray, dt: float, n_pred: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and variance ``(N, T, A)`` of the measured position at the ``n_pred`` steps
-    after the filtered ``state`` (each ``(N, A)``)."""
-    t = (np.arange(n_pred) + 1.0)[None, :, None] * dt  # (1, T, 1)
-    mean, _, var, _, _ = _propagate(tuple(x[:, None, :] for x in state), t, q)
-    return mean, var + r
+def _steps(dt: float, n_pred: int) -> np.ndarray:
+    """``(1, T, 1)``: the times of the forecast steps after the last history point [s]."""
+    return (np.arange(n_pred) + 1.0)[None, :, None] * dt
 
 
-def _forecast(
-    state: tuple[np.ndarray, ...], q: np.ndarray, r: np.ndarray, dt: float, n_pred: int
+def _predictive_var(
+    state: _Filtered, q: np.ndarray, r: np.ndarray, dt: float, n_pred: int
 ) -> np.ndarray:
-    """``(N, T, 1, 6)`` mixtures from the filtered state (each ``(N, 2)``)."""
-    mean, var = _predictive(state, q, r, dt, n_pred)
+    """``(G, T, A)``: per pattern, the variance of the measured position at the ``n_pred``
+    steps after the filtered ``state``."""
+    a, b, c = (x[:, None, :] for x in state.cov)
+    return np.asarray(_propagate((0.0, 0.0, a, b, c), _steps(dt, n_pred), q)[2] + r)
+
+
+def _predictive_mean(state: _Filtered, t: np.ndarray, rows: slice = slice(None)) -> np.ndarray:
+    """``(n, T, A)``: the mean position of the agents ``rows`` at the times ``t (1, T, 1)``."""
+    return np.asarray(state.p[rows, None, :] + state.v[rows, None, :] * t)
+
+
+def _forecast(state: _Filtered, q: np.ndarray, r: np.ndarray, dt: float, n_pred: int) -> np.ndarray:
+    """``(N, T, 1, 6)`` mixtures from the filtered state (``A = 2``)."""
+    mean = _predictive_mean(state, _steps(dt, n_pred))
     out = np.empty((mean.shape[0], n_pred, 1, 6))
     out[:, :, 0, 0:2] = mean
-    out[:, :, 0, 2:4] = np.sqrt(var)
+    out[:, :, 0, 2:4] = np.sqrt(_predictive_var(state, q, r, dt, n_pred))[state.inverse]
     out[:, :, 0, 4] = 0.0
     out[:, :, 0, 5] = 1.0
     return out
 
 
+# Agents per chunk of the NLL: its (chunk, T) temporaries stay in the CPU's cache.
+_NLL_CHUNK = 2048
+
+
 def _axis_nll(
     log_qr: np.ndarray,
-    z: np.ndarray,
-    valid: np.ndarray,
+    z: _Histories,
     fut: np.ndarray,
     fut_mask: np.ndarray,
     dt: float,
     v0_std: float,
 ) -> float:
-    """Mean Gaussian NLL of the valid future of one axis (``z (N, H, 1)``, ``fut (N, T, 1)``)
-    for ``log_qr = (log q, log r)``."""
+    """Mean Gaussian NLL of the valid future of one axis (histories of ``A = 1``, ``fut
+    (N, T)``, ``fut_mask (N, T)``) for ``log_qr = (log q, log r)``: the mean of the valid
+    entries in their order, as ``nll[fut_mask].mean()``, computed by chunks of agents."""
     q, r = np.exp(log_qr[:1]), np.exp(log_qr[1:])
-    mean, var = _predictive(_filter(z, valid, q, r, dt, v0_std), q, r, dt, fut.shape[1])
-    nll = 0.5 * (np.log(2 * np.pi * var) + (fut - mean) ** 2 / var)
-    return float(nll[fut_mask].mean())
+    state = z.filter(q, r, dt, v0_std)
+    T = fut.shape[1]
+    var = _predictive_var(state, q, r, dt, T)[..., 0]  # (G, T)
+    log_var = np.log(2 * np.pi * var)
+    t = _steps(dt, T)[..., 0]  # (1, T)
+    p, v = state.p, state.v  # (N, 1)
+    valid = np.empty(int(fut_mask.sum()))
+    done = 0
+    for lo in range(0, fut.shape[0], _NLL_CHUNK):
+        rows = slice(lo, lo + _NLL_CHUNK)
+        g = state.inverse[rows]
+        mean = p[rows] + v[rows] * t
+        nll = 0.5 * (
+            np.take(log_var, g, axis=0) + (fut[rows] - mean) ** 2 / np.take(var, g, axis=0)
+        )
+        picked = nll[fut_mask[rows]]
+        valid[done : done + picked.size] = picked
+        done += picked.size
+    return float(valid.mean())
 
 
 def fit_cv_kalman(
@@ -277,13 +440,13 @@ def fit_cv_kalman(
         rows = np.sort(np.random.default_rng(seed).choice(rows, max_samples, replace=False))
     hist, hist_mask, fut, fut_mask = hist[rows], hist_mask[rows], fut[rows], fut_mask[rows]
     fut = np.where(fut_mask[..., None], fut, 0.0)
+    patterns = _Patterns(hist_mask)  # the filter's schedule, shared by both axes
     q, r = [], []
     for axis in range(2):
         args = (
-            hist[..., axis : axis + 1],
-            hist_mask,
-            fut[..., axis : axis + 1],
-            fut_mask[..., None],
+            _Histories(hist[..., axis : axis + 1], patterns),
+            np.ascontiguousarray(fut[..., axis]),
+            fut_mask,
             dt,
             v0_std,
         )

@@ -5,6 +5,7 @@ for trained runs and the constant-velocity Kalman baseline, on one split of a ca
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,45 @@ def fit_baseline(
     agents of training scenes drawn uniformly at random until ``max_samples`` agents, then
     ``max_samples`` of those (``fit_cv_kalman``). The draw ranks every scene by a hash of
     its recording, ego and frame, so it depends on which scenes the split holds, not on their
-    order in the cache."""
+    order in the cache.
+
+    The fit is kept for the process (up to ``_FITS_KEPT`` of them), keyed by the cache's
+    folder, the bytes of its manifest (which names every file's sha256), those files' sizes and
+    modification times, and the arguments: a second ``evaluate`` of the same cache with the
+    baseline in one process reuses the fit."""
+    key = _fit_key(cache, max_samples, batch_size)
+    if key is not None and key in _FITS:
+        return _FITS[key]
+    fitted = _fit_baseline(cache, max_samples=max_samples, batch_size=batch_size, progress=progress)
+    if key is not None:
+        while len(_FITS) >= _FITS_KEPT:
+            del _FITS[next(iter(_FITS))]
+        _FITS[key] = fitted
+    return fitted
+
+
+_FITS_KEPT = 8
+_FITS: dict[tuple[Any, ...], CVKalman] = {}
+
+
+def _fit_key(cache: str | Path, max_samples: int, batch_size: int) -> tuple[Any, ...] | None:
+    """The memo's key of a fit: the folder, the manifest's bytes, the size and modification
+    time of every file it names, and the arguments; None where the manifest cannot be read
+    (the fit then fails, saying why)."""
+    root = Path(cache)
+    try:
+        manifest = (root / "manifest.json").read_bytes()
+        files = sorted(json.loads(manifest).get("files") or {})
+        stats = tuple((f, (root / f).stat().st_size, (root / f).stat().st_mtime_ns) for f in files)
+    except (OSError, ValueError, AttributeError):
+        return None
+    digest = hashlib.sha256(manifest).hexdigest()
+    return str(root.resolve()), digest, stats, max_samples, batch_size
+
+
+def _fit_baseline(
+    cache: str | Path, *, max_samples: int, batch_size: int, progress: bool
+) -> CVKalman:
     dataset = SceneDataset(cache, "train")
     if len(dataset) == 0:
         raise SammpError(f"{cache}: the train split is empty; the CV baseline cannot be fitted")
