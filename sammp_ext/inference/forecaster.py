@@ -245,7 +245,7 @@ class Forecaster:
         real vehicles; world frame = batch frame + ``batch.origin``)."""
         if len(batch) != 1:
             raise DataError(f"predict_batch: expected a batch of one scene, got {len(batch)}")
-        with torch.no_grad():
+        with torch.inference_mode():  # the model's path without autograd (no graph kept)
             mixture = self.model(batch.to(self.device)).cpu().double()
         real = batch.agent_mask.cpu()
         tracked = track_batch(mixture, real, self.tracking)

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sammp_ext.errors import ConfigError
+from sammp_ext.models.derived import Derived, no_grad_needed
 
 
 def _mask_keys(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -58,6 +59,7 @@ class MultiHeadSelfAttention(nn.Module):
         scale = torch.ones(3 * dim)
         scale[:dim] = 1.0 / math.sqrt(dim // heads)
         self.register_buffer("qkv_scale", scale, persistent=False)
+        self._scaled_qkv = Derived()  # the scaled map, kept for calls without autograd
 
     def _split(self, y: torch.Tensor, parts: int) -> list[torch.Tensor]:
         """``(..., S, parts * D)`` -> ``parts`` tensors ``(..., heads, S, d_k)``."""
@@ -77,9 +79,15 @@ class MultiHeadSelfAttention(nn.Module):
         """Masked logits and values ``(..., heads, S, S)``, ``(..., heads, S, d_k)`` of the
         vehicles, and of the external elements (None without them)."""
         scale = self.qkv_scale  # 1 / sqrt(d_k) on the query rows, folded into the weights
-        q, k, v = self._split(
-            F.linear(x, self.qkv.weight * scale[:, None], self.qkv.bias * scale), 3
-        )
+        weight: torch.Tensor = self.qkv.weight
+        bias: torch.Tensor = self.qkv.bias
+        if no_grad_needed(x, weight, bias):
+            weight, bias = self._scaled_qkv.get(
+                (weight, bias), lambda: (self.qkv.weight * scale[:, None], self.qkv.bias * scale)
+            )
+        else:
+            weight, bias = weight * scale[:, None], bias * scale
+        q, k, v = self._split(F.linear(x, weight, bias), 3)
         logits = _mask_keys(q @ k.transpose(-1, -2), mask)
         if ext is None or self.kv_ext is None or ext.shape[-2] == 0:
             return logits, v, None, None
@@ -104,6 +112,13 @@ class MultiHeadSelfAttention(nn.Module):
         Returns ``(..., S, D)``.
         """
         logits, v, logits_ext, v_ext = self._logits(x, mask, ext, ext_mask)
+        if logits_ext is None and not torch.is_grad_enabled() and bool(mask.all()):
+            # every key real, no externals, no autograd: torch's softmax, the same numbers to
+            # float rounding in two ops instead of eight (the one-scene inference path)
+            y = torch.softmax(logits, -1) @ v
+            y = y.transpose(-2, -3).flatten(-2)
+            x = x + self.dropout(self.out(y))
+            return self.norm(x) if self.norm is not None else x
         # Shift by the row maximum (a constant per row: no gradient); rows with no key at all
         # keep -inf logits, exp() = 0 everywhere. In place: the logits are not needed again.
         with torch.no_grad():

@@ -5,6 +5,12 @@ computed outside the recurrence: once per sequence (all steps in one matmul), or
 when every step has the same input (the predictor). The recurrence runs without autograd and
 writes into preallocated buffers; its backward pass does one matmul per step for ``dh`` and
 accumulates ``dW_hh`` of all steps in a single matmul at the end.
+
+Without autograd (``torch.inference_mode`` / ``no_grad``: ``Forecaster``, evaluation) the fused
+recurrence runs a leaner loop (``_recurrence_no_grad``: 8 small ops a step, nothing saved for
+a backward pass) with the scaled weights built once and kept (``sammp_ext.models.derived``);
+``"auto"`` then also picks torch's kernel where that is faster on a CPU (the figures:
+docs/benchmarks.md, "One scene").
 """
 
 from __future__ import annotations
@@ -15,6 +21,8 @@ from typing import Any, Literal, cast
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from sammp_ext.models.derived import Derived, no_grad_needed
 
 
 class _Recurrence(torch.autograd.Function):
@@ -93,11 +101,45 @@ class _Recurrence(torch.autograd.Function):
         return d_gx, d_w_hh, None
 
 
+def _recurrence_no_grad(gx: torch.Tensor, w_t: torch.Tensor, steps: int) -> torch.Tensor:
+    """``_Recurrence.forward``'s hidden states without autograd: ``gx`` ``(T, N, 4D)`` or
+    ``(N, 4D)`` (g rows doubled), ``w_t`` the scaled ``W_hh`` transposed, ``(D, 4D)``."""
+    d = w_t.shape[0]
+    n = gx.shape[-2]
+    gates = gx.new_empty(n, 4 * d)
+    i, f, g, o = gates.split(d, dim=1)  # type: ignore[no-untyped-call]
+    c = gx.new_empty(n, d)
+    tanh_c = gx.new_empty(n, d)
+    hs = gx.new_empty(steps, n, d)
+    out = hs.unbind(0)
+    inputs = gx.unbind(0) if gx.dim() == 3 else (gx,) * steps
+    for t in range(steps):
+        if t == 0:
+            torch.sigmoid(inputs[0], out=gates)  # h = 0: no recurrent term
+        else:
+            torch.addmm(inputs[t], out[t - 1], w_t, out=gates)
+            gates.sigmoid_()
+        g.mul_(2.0).sub_(1.0)  # tanh(x) = 2 sigmoid(2x) - 1: the g inputs come doubled
+        if t == 0:
+            torch.mul(i, g, out=c)
+        else:
+            c.mul_(f).addcmul_(i, g)
+        torch.tanh(c, out=tanh_c)
+        torch.mul(o, tanh_c, out=out[t])
+    return hs
+
+
 Recurrence = Literal["auto", "fused", "torch"]
 RECURRENCES: tuple[Recurrence, ...] = ("auto", "fused", "torch")
 # What "auto" runs: torch's kernel (cuDNN) on a GPU, where a Python loop of small kernels
-# would cost most; the fused recurrence on a CPU, where its hand-written backward makes
-# training faster and inference is a tie (the figures: docs/benchmarks.md, "LSTM recurrence").
+# would cost most; on a CPU the fused recurrence when a gradient is needed (its hand-written
+# backward makes training faster: docs/benchmarks.md, "LSTM recurrence"), and without
+# autograd torch's kernel (oneDNN) for a sequence input (the encoder: as fast or faster at
+# every size) and for a repeated input of fewer than TORCH_BELOW_ROWS rows (the predictor of
+# a small scene, where the fused loop's per-step Python cost shows), else the lean fused loop
+# (torch's kernel recomputes W_ih x at every step of a repeated input). docs/benchmarks.md,
+# "One scene".
+TORCH_BELOW_ROWS = 16
 
 
 class _LSTMWeights(nn.Module):
@@ -105,7 +147,9 @@ class _LSTMWeights(nn.Module):
 
     ``recurrence`` picks the implementation of the same function: ``"fused"`` (this module's
     recurrence and hand-written backward), ``"torch"`` (torch's LSTM kernel and autograd) or
-    ``"auto"`` (torch's on CUDA tensors, the fused one on a CPU). ``model.lstm`` sets
+    ``"auto"`` (torch's on CUDA tensors; on a CPU the fused one for training, and without
+    autograd whichever is faster for the input's kind and size, see ``TORCH_BELOW_ROWS``).
+    ``model.lstm`` sets
     it for both LSTMs of a model (``SAMMP.set_recurrence``); the weights are the same.
     """
 
@@ -124,17 +168,45 @@ class _LSTMWeights(nn.Module):
         scale = torch.ones(4 * hidden_size)
         scale[2 * hidden_size : 3 * hidden_size] = 2.0
         self.register_buffer("gate_scale", scale, persistent=False)
+        self._no_bias = Derived()  # torch's kernel's b_hh
+        self._fused = Derived()  # _scaled()
+
+    def _choose(self, x: torch.Tensor, grad_free: bool) -> Recurrence:
+        """The implementation ``recurrence`` stands for on ``x`` (see TORCH_BELOW_ROWS)."""
+        if self.recurrence != "auto":
+            return self.recurrence
+        if x.is_cuda:
+            return "torch"
+        if not grad_free or torch.is_autocast_enabled("cpu"):
+            return "fused"
+        return "torch" if x.dim() == 3 or x.shape[-2] < TORCH_BELOW_ROWS else "fused"
+
+    def _scaled(self) -> tuple[torch.Tensor, ...]:
+        """The fused recurrence's weights, g rows doubled: ``W_ih``, bias, ``W_hh^T``."""
+        scale = self.gate_scale
+        return (
+            self.weight_ih * scale[:, None],
+            self.bias * scale,
+            (self.weight_hh * scale[:, None]).t(),
+        )
 
     def _run(self, x: torch.Tensor, steps: int) -> torch.Tensor:
-        recurrence = self.recurrence
-        if recurrence == "auto":
-            recurrence = "torch" if x.is_cuda else "fused"
+        params = (self.weight_ih, self.weight_hh, self.bias)
+        grad_free = no_grad_needed(x, *params)
+        recurrence = self._choose(x, grad_free)
         if recurrence == "torch":
             seq = x if x.dim() == 3 else x.expand(steps, *x.shape)
             zero = x.new_zeros(1, x.shape[-2], self.hidden_size)
-            weights = [self.weight_ih, self.weight_hh, self.bias, torch.zeros_like(self.bias)]
+            if grad_free:
+                (no_bias,) = self._no_bias.get(params, lambda: (torch.zeros_like(self.bias),))
+            else:
+                no_bias = torch.zeros_like(self.bias)
+            weights = [self.weight_ih, self.weight_hh, self.bias, no_bias]
             hs, _, _ = torch.lstm(seq, (zero, zero), weights, True, 1, 0.0, False, False, False)
             return hs
+        if grad_free and not torch.is_autocast_enabled(x.device.type):
+            w_ih, bias, w_t = self._fused.get(params, self._scaled)
+            return _recurrence_no_grad(F.linear(x, w_ih, bias), w_t, steps)
         scale = self.gate_scale
         gx = F.linear(x, self.weight_ih * scale[:, None], self.bias * scale)
         # under autocast gx comes in bf16 / fp16: the recurrence runs in that dtype

@@ -271,11 +271,14 @@ class SAMMP(SceneForecaster):
             full = vehicles.unpack(seq, dim=1).view(n, b, v, d)
             seq = vehicles.pack(self.forecast_attention(full, agent_mask).view(n, b * v, d), 1)
         packed_velocity = None if velocity is None else vehicles.pack(velocity)
-        mixture = self.decoder(seq, vehicles.pack(origin), packed_velocity, log_weights=log_weights)
-        placeholder = self.decoder(  # (T, 1, M, 6)
-            seq.new_zeros(n, 1, d), origin.new_zeros(1, 2), log_weights=log_weights
+        mixture: torch.Tensor = self.decoder(
+            seq, vehicles.pack(origin), packed_velocity, log_weights=log_weights
         )
-        mixture = vehicles.unpack(mixture, dim=1, fill=placeholder)
+        if not vehicles.dense:  # padding vehicles get the placeholder (T, 1, M, 6)
+            placeholder = self.decoder(
+                seq.new_zeros(n, 1, d), origin.new_zeros(1, 2), log_weights=log_weights
+            )
+            mixture = vehicles.unpack(mixture, dim=1, fill=placeholder)
         mixture = mixture.view(n, b, v, *mixture.shape[-2:]).permute(1, 2, 0, 3, 4)
         if rotation is not None:
             mixture = rotate_mixture(mixture, rotation.transpose(-1, -2))
