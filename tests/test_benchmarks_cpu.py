@@ -47,6 +47,10 @@ TINY: dict[str, Tiny] = {
         "test_data_pipeline_measures_raw_to_cache_to_batches",
         "--rows 20000 --batches 3 --work {tmp}/work --out {tmp}/dp.md",
     ),
+    "evaluation_throughput.py": Tiny(
+        "test_evaluation_throughput_times_evaluate_against_the_model",
+        "--run {run} --data {cache} --split val --batch-size 16 --out {tmp}/evaluation.md",
+    ),
     "gpu_epoch.py": Tiny(
         "test_gpu_epoch_runs_on_a_cpu_and_reports_every_configuration",
         "--data {cache} --device cpu --steps 2 --batch-sizes 4,8 --precisions fp32 "
@@ -283,6 +287,27 @@ def test_trajectory_comparison_scores_synthetic_sets_and_a_trained_run(
             assert all(math.isfinite(v) and v >= 0 for c in r[1:] for v in numbers(c)), r
     assert all(positive(r[1]) for r in by_kind)
     assert drawn(tmp_path / "examples.png")
+
+
+@pytest.mark.slow
+def test_evaluation_throughput_times_evaluate_against_the_model(
+    run_script, trained: tuple[Path, Path], tmp_path: Path
+) -> None:
+    run, data = trained
+    run_script("evaluation_throughput.py", run=run, cache=data)
+    text = (tmp_path / "evaluation.md").read_text()
+    assert text.startswith("Command: `.venv/bin/python benchmarks/evaluation_throughput.py --run")
+    whole, parts = tables(text)
+    assert [r[0] for r in whole] == [
+        "model inference alone (batches pre-loaded)",
+        "`evaluate`, without CV",
+        "`evaluate --baseline cv` (fit included)",
+    ]
+    assert _number(whole[0][3]) == 1.0  # the model's own rate is the baseline
+    assert len(parts) == 5
+    assert all(positive(c) for r in (*whole, *parts) for c in r[1:]), (whole, parts)
+    ratios = re.search(r"without CV / the model's: ([0-9.]+); with CV: ([0-9.]+)", text)
+    assert ratios is not None and all(float(x) > 0 for x in ratios.groups())
 
 
 def test_training_throughput_compares_train_with_a_bare_loop(run_script, cache: Path) -> None:
