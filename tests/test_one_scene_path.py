@@ -123,3 +123,25 @@ def test_attention_without_autograd_equals_it_with_padding_and_lanes() -> None:
             with torch.inference_mode():
                 got = att(x, mask, e, e_mask)
             torch.testing.assert_close(got, expected.detach(), atol=1e-6, rtol=1e-6)
+
+
+def test_a_model_loaded_inside_inference_mode_forecasts_as_one_loaded_outside() -> None:
+    """Parameters created under torch.inference_mode have no version counter: the kept
+    weights must not need one (a model loaded and run inside the block, as users do)."""
+    from sammp_ext.config import ModelConfig
+    from sammp_ext.models import build_model
+
+    config = ModelConfig(feature_size=16, heads=2, n_mix=3, decoder_hidden=16)
+    torch.manual_seed(0)
+    outside = build_model(config, n_pred=4).eval()
+    state = outside.state_dict()
+    g = torch.Generator().manual_seed(1)
+    hist = torch.cumsum(torch.rand(1, 5, 6, 2, generator=g), 2)
+    args = (hist, torch.ones(1, 5, 6, dtype=torch.bool), torch.ones(1, 5, dtype=torch.bool))
+    with torch.inference_mode():
+        expected = outside.forecast(*args)
+        inside = build_model(config, n_pred=4).eval()
+        inside.load_state_dict(state)
+        first, second = inside.forecast(*args), inside.forecast(*args)
+    torch.testing.assert_close(first, expected, rtol=0, atol=0)
+    torch.testing.assert_close(second, expected, rtol=0, atol=0)

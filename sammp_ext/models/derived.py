@@ -32,7 +32,11 @@ class Derived:
         sources: tuple[torch.Tensor, ...],
         make: Callable[[], tuple[torch.Tensor, ...]],
     ) -> tuple[torch.Tensor, ...]:
-        """``make()`` of the current ``sources``, computed at the first call after a change."""
+        """``make()`` of the current ``sources``, computed at the first call after a change.
+        Parameters made inside ``torch.inference_mode`` (a model loaded there) have no version
+        counter to tell a change by: their values are computed at each call, not kept."""
+        if any(p.is_inference() for p in sources):
+            return tuple(make())
         key = tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in sources)
         entry = self._entry
         if entry[0] == key:
