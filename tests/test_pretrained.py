@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -146,3 +147,23 @@ def test_each_shipped_model_loads_matches_its_card_and_forecasts(name: str) -> N
             torch.ones(1, 3, dtype=torch.bool), lanes, lane_mask,
         )  # fmt: skip
     assert out.shape[:3] == (1, 3, f) and torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_model_forecasts_world_tracks_through_the_forecaster(name: str) -> None:
+    from sammp_ext.inference import Forecaster
+
+    forecaster = Forecaster.from_pretrained(name)
+    # three vehicles driving along +y in three lanes 3.7 m apart, at 10, 12 and 14 m/s, 5 Hz
+    t = np.arange(16, dtype=float)
+    x, y0, step = (
+        np.array([0.0, 3.7, -3.7]),
+        np.array([100.0, 120.0, 85.0]),
+        np.array([2, 2.4, 2.8]),
+    )
+    tracks = np.stack([np.stack([np.full(16, x[i]), y0[i] + t * step[i]], -1) for i in range(3)])
+    final = forecaster.predict(tracks).mixtures[0, -1]  # the ego's (M, 6) at 5 s
+    mean = (final[:, 5:6] * final[:, :2]).sum(0)
+    assert final.shape[0] == forecaster.config.model.n_mix
+    # the mixture's mean: ahead by more than half of constant velocity's 50 m, in its lane
+    assert mean[1] - tracks[0, -1, 1] > 25.0 and abs(mean[0]) < 1.85

@@ -34,6 +34,7 @@ from sammp_ext.inference.track import TRAJECTORY_SCHEMA, TrackedBatch, track_bat
 from sammp_ext.io import atomic_path
 from sammp_ext.models import SAMMP
 from sammp_ext.runs.loading import load_model
+from sammp_ext.runs.pretrained import pretrained_path
 from sammp_ext.trajectories import TrackingParams, Trajectories, TrajectoryBatch
 
 Tracks: TypeAlias = np.ndarray | pa.Table | str | Path
@@ -168,6 +169,18 @@ class Forecaster:
         """From a run folder (its ``best.pt``, else ``last.pt``) or a checkpoint file."""
         model, config = load_model(path, map_location=device)
         return cls(model, config, device=device, tracking=tracking)
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        name: str,
+        *,
+        device: str | torch.device = "cpu",
+        tracking: TrackingParams | None = None,
+    ) -> Forecaster:
+        """A model that ships with the library (``sammp-ext models``; cards in
+        docs/models.md), its file checked against the list first."""
+        return cls.from_checkpoint(pretrained_path(name), device=device, tracking=tracking)
 
     @property
     def rate_hz(self) -> float:
