@@ -5,6 +5,8 @@ A run folder holds the resolved ``config.toml``, the checkpoints (``last.pt``, `
 checkpoint, the identity of the cache it was trained on (``agreement``). Training writes
 them; ``load_trained`` (``loading``) reads a trained model back for inference, evaluation
 and the figures; ``resolve_device`` turns ``train.device`` into a device for both.
+The models that ship with the library are runs too (``pretrained``: slim checkpoints in
+``shipped/``, checked against their list before they are read).
 Training and inference both stand on this room and never import each other.
 """
 
