@@ -118,9 +118,7 @@ def models_table(index: Path | None = None) -> str:
 
 def write_index(models: dict[str, PretrainedModel], index: Path | None = None) -> Path:
     """``models.toml`` for ``models`` (the maintainers' step after ``slim_checkpoint``)."""
-    lines = [
-        "# The shipped models (sammp_ext.runs.pretrained); written by write_index, checked by the tests."
-    ]
+    lines = ["# The shipped models (sammp_ext.runs.pretrained); written by write_index, checked."]
     for m in models.values():
         lines += ["", f"[models.{m.name}]"]
         for key in _FIELDS:
