@@ -5,10 +5,12 @@ Per head ``h``: ``q = L_q x``, ``k = L_k x``, ``v = L_v x`` (all heads in one fu
 ``v_ext = L_v_ext e`` of the external features ``e`` (lanes); queries are only the vehicles'.
 Heads are concatenated, combined by a linear map and added to the input (residual).
 
-Masked keys get weight exactly 0. The softmax is written out over the two key sets (vehicles,
-externals) without concatenating them: with every external key masked the arithmetic is the
-vehicle-only layer's, bit for bit. A query whose keys are all masked (a padded vehicle) attends
-to nothing: its attention output is 0 instead of NaN.
+Masked keys get weight exactly 0. Without external keys (none given, or every one masked:
+then the arithmetic is the vehicle-only layer's, bit for bit) and with a real key for every
+query, it is torch's softmax over ``-inf``-masked logits, forward and backward one op each.
+Otherwise the softmax is written out over the two key sets (vehicles, externals) without
+concatenating them, and a query whose keys are all masked (a scene without a real vehicle)
+attends to nothing: its attention output is 0 instead of NaN.
 """
 
 from __future__ import annotations
@@ -75,9 +77,11 @@ class MultiHeadSelfAttention(nn.Module):
         mask: torch.Tensor,
         ext: torch.Tensor | None,
         ext_mask: torch.Tensor | None,
+        drop_masked_ext: bool = True,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Masked logits and values ``(..., heads, S, S)``, ``(..., heads, S, d_k)`` of the
-        vehicles, and of the external elements (None without them)."""
+        vehicles, and of the external elements (None without them, or, with
+        ``drop_masked_ext``, when every one is masked)."""
         scale = self.qkv_scale  # 1 / sqrt(d_k) on the query rows, folded into the weights
         weight: torch.Tensor = self.qkv.weight
         bias: torch.Tensor = self.qkv.bias
@@ -89,8 +93,9 @@ class MultiHeadSelfAttention(nn.Module):
             weight, bias = weight * scale[:, None], bias * scale
         q, k, v = self._split(F.linear(x, weight, bias), 3)
         logits = _mask_keys(q @ k.transpose(-1, -2), mask)
-        if ext is None or self.kv_ext is None or ext.shape[-2] == 0:
-            return logits, v, None, None
+        no_ext_key = drop_masked_ext and ext_mask is not None and not bool(ext_mask.any())
+        if ext is None or self.kv_ext is None or ext.shape[-2] == 0 or no_ext_key:
+            return logits, v, None, None  # every external key masked: none at all
         k_ext, v_ext = self._split(self.kv_ext(ext), 2)
         logits_ext = q @ k_ext.transpose(-1, -2)
         if ext_mask is not None:
@@ -112,9 +117,10 @@ class MultiHeadSelfAttention(nn.Module):
         Returns ``(..., S, D)``.
         """
         logits, v, logits_ext, v_ext = self._logits(x, mask, ext, ext_mask)
-        if logits_ext is None and not torch.is_grad_enabled() and bool(mask.all()):
-            # every key real, no externals, no autograd: torch's softmax, the same numbers to
-            # float rounding in two ops instead of eight (the one-scene inference path)
+        if logits_ext is None and bool(mask.any(-1).all()):
+            # no externals and a real key for every query: torch's softmax (and its fused
+            # backward), the same numbers to float rounding in two ops instead of eight;
+            # masked keys hold -inf, weight 0
             y = torch.softmax(logits, -1) @ v
             y = y.transpose(-2, -3).flatten(-2)
             x = x + self.dropout(self.out(y))
@@ -153,7 +159,7 @@ class MultiHeadSelfAttention(nn.Module):
         j (j < S) or on external element ``j - S`` (L = 0 without externals). Masked keys get
         0; a row sums to 1, or is all 0 for a query without any key.
         """
-        logits, _, logits_ext, _ = self._logits(x, mask, ext, ext_mask)
+        logits, _, logits_ext, _ = self._logits(x, mask, ext, ext_mask, drop_masked_ext=False)
         if logits_ext is not None:
             logits = torch.cat([logits, logits_ext], dim=-1)
         return torch.softmax(logits, dim=-1).nan_to_num(0.0)  # all -inf rows: NaN -> 0

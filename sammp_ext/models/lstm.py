@@ -68,34 +68,39 @@ class _Recurrence(torch.autograd.Function):
         acts, cells, tanh_c, hs, w_hh = ctx.saved_tensors
         steps, n, d = hs.shape
         d_gates = torch.empty_like(acts)
-        dh = hs.new_empty(n, d)
-        dc_next: torch.Tensor | None = None  # dL/dc_t through c_{t+1}
-        for t in reversed(range(steps)):
+        dh_buf = hs.new_empty(n, d)
+        tmp = hs.new_empty(n, d)
+        half = hs.new_full((n, d), 0.5)
+        dc_bufs = (hs.new_empty(n, d), hs.new_empty(n, d))  # dL/dc of this and the next step
+        dc_next = dc_bufs[1]
+        for k, t in enumerate(reversed(range(steps))):
             if t + 1 < steps:
-                torch.addmm(d_hs[t], d_gates[t + 1], w_hh, out=dh)
+                dh = torch.addmm(d_hs[t], d_gates[t + 1], w_hh, out=dh_buf)
             else:
-                dh.copy_(d_hs[t])
-            a = acts[t]
-            i, f, g, o = a.split(d, dim=1)
-            di, df, dg, do = d_gates[t].split(d, dim=1)  # type: ignore[no-untyped-call]
+                dh = d_hs[t]
+            a, tc, dc = acts[t], tanh_c[t], dc_bufs[k % 2]
+            i, _, g, o = a.split(d, dim=1)
+            dgt = d_gates[t]
+            di, df, dg, do = dgt.split(d, dim=1)  # type: ignore[no-untyped-call]
             # dL/dc_t = dh o (1 - tanh(c)^2) + dL/dc_{t+1} f_{t+1}
-            dho = dh * o
-            dc = torch.addcmul(dho, dho, tanh_c[t] * tanh_c[t], value=-1.0)
-            if dc_next is not None:
-                dc += dc_next
+            dho = torch.mul(dh, o, out=dc)
+            torch.addcmul(dho, dho, torch.mul(tc, tc, out=tmp), value=-1.0, out=dc)
+            if t + 1 < steps:
+                dc.addcmul_(dc_next, acts[t + 1, :, d : 2 * d])
+            # activation derivatives: sigmoid' = s (1 - s); g = 2 sigmoid(z) - 1 of the
+            # doubled input z: dg/dz = (1 - g^2) / 2
+            torch.addcmul(a, a, a, value=-1.0, out=dgt)
+            torch.addcmul(half, g, g, value=-0.5, out=dg)
             # d_gates = [dc g, dc c_{t-1}, dc i, dh tanh(c)] * activation derivatives
-            torch.mul(dc, g, out=di)
+            dgt.view(n, 4, d)[:, :3].mul_(dc.unsqueeze(1))
+            di.mul_(g)
             if t:
-                torch.mul(dc, cells[t - 1], out=df)
+                df.mul_(cells[t - 1])
             else:
                 df.zero_()
-            torch.mul(dc, i, out=dg)
-            torch.mul(dh, tanh_c[t], out=do)
-            deriv = a - a * a  # sigmoid' = s (1 - s)
-            # g = 2 sigmoid(z) - 1 of the doubled input z: dg/dz = (1 - g^2) / 2
-            torch.mul(g, g, out=deriv[:, 2 * d : 3 * d]).mul_(-0.5).add_(0.5)
-            d_gates[t].mul_(deriv)
-            dc_next = dc.mul_(f)
+            dg.mul_(i)
+            do.mul_(dh).mul_(tc)
+            dc_next = dc
         d_w_hh = d_gates[1:].flatten(0, 1).t() @ hs[:-1].flatten(0, 1)
         d_gx = d_gates.sum(0) if ctx.constant_input else d_gates
         return d_gx, d_w_hh, None
