@@ -65,6 +65,11 @@ TINY: dict[str, Tiny] = {
         "test_loader_workers_measures_the_worker_counts_against_one_process",
         "--data {cache} --workers 1,2 --batch-size 8 --batches 6 --warmup 2 --open-repeats 2",
     ),
+    "straightforward_model.py": Tiny(
+        "test_straightforward_model_times_both_models_one_scene_and_a_training_step",
+        "--threads 1 --vehicles 1 3 --batch 2 --step-vehicles 3 --history 4 --future 3 "
+        "--feature-size 16 --repeats 2 --out {tmp}/straightforward.md",
+    ),
     "model_efficiency.py": Tiny(
         "test_model_efficiency_counts_flops_and_times_both_models",
         "--quick --latency-vehicles 4 --history 4 --horizon 3 --lanes 2 --points 4 --threads 1",
@@ -406,3 +411,18 @@ def test_the_interaction_benchmark_reads_builds_and_windows_a_synthetic_location
     assert all(positive(c) for r in tokens for c in r[1:] if c)
     # merging coinciding routes never gives more tokens than keeping every window
     assert _number(tokens[0][4]) <= _number(tokens[1][4])
+
+
+def test_straightforward_model_times_both_models_one_scene_and_a_training_step(
+    run_script, tmp_path: Path
+) -> None:
+    out = run_script("straightforward_model.py")
+    assert "Command: `.venv/bin/python benchmarks/straightforward_model.py --threads 1" in out
+    agree = re.search(r"differ by at most ([0-9.e+-]+) m", out)
+    assert agree is not None and float(agree.group(1)) < 1e-3  # the same network
+    (rows,) = tables((tmp_path / "straightforward.md").read_text())
+    assert [r[0] for r in rows] == [
+        "one scene of 1 vehicles, no autograd", "one scene of 3 vehicles, no autograd",
+        "training step, 2 scenes x 3 vehicles",
+    ]  # fmt: skip
+    assert all(positive(c) for r in rows for c in r[1:]), rows
