@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from sammp_ext.cli import main
+from sammp_ext.data.cache import file_digest
 from sammp_ext.data.dataset import SceneDataset
 from sammp_ext.errors import SammpError
 from sammp_ext.runs import load_trained
@@ -20,7 +21,6 @@ from sammp_ext.runs.pretrained import (
     INDEX,
     PretrainedModel,
     available,
-    file_sha256,
     models_table,
     pretrained_path,
     slim_checkpoint,
@@ -42,7 +42,7 @@ def shipped(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]
     weights = slim_checkpoint(run, folder / "small.pt")
     model = PretrainedModel(
         name="small", file="small.pt", bytes=weights.stat().st_size,
-        sha256=file_sha256(weights), description='a "tiny" test model',
+        sha256=file_digest(weights), description='a "tiny" test model',
         trained_on="a synthetic road", card="small",
     )  # fmt: skip
     return write_index({"small": model}, folder / "models.toml"), run, cache

@@ -83,14 +83,12 @@ class MultiHeadSelfAttention(nn.Module):
         vehicles, and of the external elements (None without them, or, with
         ``drop_masked_ext``, when every one is masked)."""
         scale = self.qkv_scale  # 1 / sqrt(d_k) on the query rows, folded into the weights
-        weight: torch.Tensor = self.qkv.weight
-        bias: torch.Tensor = self.qkv.bias
-        if no_grad_needed(x, weight, bias):
-            weight, bias = self._scaled_qkv.get(
-                (weight, bias), lambda: (self.qkv.weight * scale[:, None], self.qkv.bias * scale)
-            )
-        else:
-            weight, bias = weight * scale[:, None], bias * scale
+        sources: tuple[torch.Tensor, torch.Tensor] = (self.qkv.weight, self.qkv.bias)
+        weight, bias = self._scaled_qkv.get(
+            sources,
+            lambda: (self.qkv.weight * scale[:, None], self.qkv.bias * scale),
+            keep=no_grad_needed(x, *sources),
+        )
         q, k, v = self._split(F.linear(x, weight, bias), 3)
         logits = _mask_keys(q @ k.transpose(-1, -2), mask)
         no_ext_key = drop_masked_ext and ext_mask is not None and not bool(ext_mask.any())

@@ -31,11 +31,15 @@ class Derived:
         self,
         sources: tuple[torch.Tensor, ...],
         make: Callable[[], tuple[torch.Tensor, ...]],
+        *,
+        keep: bool = True,
     ) -> tuple[torch.Tensor, ...]:
-        """``make()`` of the current ``sources``, computed at the first call after a change.
-        Parameters made inside ``torch.inference_mode`` (a model loaded there) have no version
-        counter to tell a change by: their values are computed at each call, not kept."""
-        if any(p.is_inference() for p in sources):
+        """``make()`` of the current ``sources``, computed at the first call after a change;
+        with ``keep`` False (a call that needs gradients: ``no_grad_needed`` is False) computed
+        afresh and not kept. Parameters made inside ``torch.inference_mode`` (a model loaded
+        there) have no version counter to tell a change by: their values are computed at each
+        call, not kept."""
+        if not keep or any(p.is_inference() for p in sources):
             return tuple(make())
         key = tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in sources)
         entry = self._entry

@@ -202,10 +202,9 @@ class _LSTMWeights(nn.Module):
         if recurrence == "torch":
             seq = x if x.dim() == 3 else x.expand(steps, *x.shape)
             zero = x.new_zeros(1, x.shape[-2], self.hidden_size)
-            if grad_free:
-                (no_bias,) = self._no_bias.get(params, lambda: (torch.zeros_like(self.bias),))
-            else:
-                no_bias = torch.zeros_like(self.bias)
+            (no_bias,) = self._no_bias.get(
+                params, lambda: (torch.zeros_like(self.bias),), keep=grad_free
+            )
             weights = [self.weight_ih, self.weight_hh, self.bias, no_bias]
             hs, _, _ = torch.lstm(seq, (zero, zero), weights, True, 1, 0.0, False, False, False)
             return hs

@@ -11,12 +11,12 @@ NAME`` go through it; ``slim_checkpoint`` writes the file a run would ship as.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from sammp_ext.config import read_toml
+from sammp_ext.data.cache import file_digest
 from sammp_ext.errors import SammpError
 from sammp_ext.io import atomic_write_text
 from sammp_ext.runs.checkpoint import (
@@ -71,10 +71,6 @@ def available(index: Path | None = None) -> dict[str, PretrainedModel]:
     return out
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def pretrained_path(name: str, index: Path | None = None) -> Path:
     """The checked checkpoint file of shipped model ``name``: an error names an unknown name
     (and the known ones), or a file whose size or sha256 is not the list's."""
@@ -92,7 +88,7 @@ def pretrained_path(name: str, index: Path | None = None) -> Path:
             f"{path}: the weights of shipped model {name!r} are missing; reinstall"
         )
     size = path.stat().st_size
-    if size != model.bytes or file_sha256(path) != model.sha256:
+    if size != model.bytes or file_digest(path) != model.sha256:
         raise CheckpointError(
             f"{path}: the weights of shipped model {name!r} are damaged ({size} bytes, sha256 "
             f"not the {index.name} one, which lists {model.bytes} bytes); reinstall"
