@@ -35,8 +35,8 @@ from sammp_ext.losses import mixture_nll
 from sammp_ext.mixture import RHO_LIMIT
 from sammp_ext.models import SAMMP, build_model
 from sammp_ext.models.features import point_features
+from sammp_ext.models.frame import last_position
 from sammp_ext.models.reference import torch_lstm
-from sammp_ext.models.sammp import last_position
 
 
 def _attention(fast: nn.Module) -> nn.MultiheadAttention:

@@ -18,9 +18,9 @@ from sammp_ext.models import (
     TrajectoryEncoder,
 )
 from sammp_ext.models.features import POINT_CHANNELS, point_features
+from sammp_ext.models.frame import last_position
 from sammp_ext.models.mixture import RHO_LIMIT, unpack, validate
 from sammp_ext.models.packing import Packing
-from sammp_ext.models.sammp import last_position
 
 
 @pytest.fixture(autouse=True)

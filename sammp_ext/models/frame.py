@@ -42,12 +42,12 @@ def _span(points: torch.Tensor, valid: torch.Tensor, steps: int | None) -> torch
     return torch.where(ok, at(last) - at(first), 0.0)
 
 
-def _last_point(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """``(B, H, 2)``, ``(B, H)`` -> ``(B, 2)``: the last valid point (0 without one)."""
+def last_position(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``(..., H, 2)`` points, ``(..., H)`` validity -> ``(..., 2)`` last valid point (else 0)."""
     h = valid.shape[-1]
-    last = torch.where(valid, torch.arange(h, device=valid.device), -1).amax(-1)
-    point = points.gather(-2, last.clamp_min(0)[:, None, None].expand(-1, 1, 2)).squeeze(-2)
-    return torch.where((last >= 0)[:, None], point, 0.0)
+    last = h - 1 - valid.flip(-1).to(torch.uint8).argmax(-1)  # argmax: first True from the end
+    pos = points.gather(-2, last[..., None, None].expand(*last.shape, 1, 2)).squeeze(-2)
+    return torch.where(valid.any(-1, keepdim=True), pos, 0.0)
 
 
 def nearest_lane_direction(
@@ -92,7 +92,7 @@ def ego_heading_rotation(
     heading[..., 1] = 1.0  # no usable heading: keep the orientation
     fallbacks: list[tuple[torch.Tensor, float]] = []
     if lanes is not None and lane_mask is not None:
-        ego_now = _last_point(hist[:, 0], valid[:, 0])
+        ego_now = last_position(hist[:, 0], valid[:, 0])
         fallbacks.append((nearest_lane_direction(lanes, lane_mask, ego_now), 0.5))
     fallbacks += [(scene, MIN_HISTORY_M), (whole, MIN_HISTORY_M), (recent, MIN_RECENT_M)]
     for candidate, least in fallbacks:  # the last that is long enough wins

@@ -22,9 +22,14 @@ from torch import nn
 from sammp_ext.mixture import RHO_LIMIT
 from sammp_ext.models.attention import MultiHeadSelfAttention
 from sammp_ext.models.features import point_features
-from sammp_ext.models.frame import ego_heading_rotation, rotate_mixture, rotate_points
+from sammp_ext.models.frame import (
+    ego_heading_rotation,
+    last_position,
+    rotate_mixture,
+    rotate_points,
+)
 from sammp_ext.models.lstm import LSTM, RepeatedInputLSTM
-from sammp_ext.models.sammp import SAMMP, SceneForecaster, last_position, last_velocity
+from sammp_ext.models.sammp import SAMMP, SceneForecaster, last_velocity
 
 
 def torch_lstm(fast: LSTM | RepeatedInputLSTM) -> nn.LSTM:

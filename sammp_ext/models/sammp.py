@@ -21,19 +21,16 @@ from sammp_ext.models.attention import MultiHeadSelfAttention
 from sammp_ext.models.decoder import MixtureDecoder
 from sammp_ext.models.encoder import TrajectoryEncoder
 from sammp_ext.models.features import STEP_SCALE_M, point_features
-from sammp_ext.models.frame import ego_heading_rotation, rotate_mixture, rotate_points
+from sammp_ext.models.frame import (
+    ego_heading_rotation,
+    last_position,
+    rotate_mixture,
+    rotate_points,
+)
 from sammp_ext.models.lane_encoder import LaneEncoder
 from sammp_ext.models.lstm import RECURRENCES, Recurrence, RepeatedInputLSTM
 from sammp_ext.models.mixture import N_PARAMS
 from sammp_ext.models.packing import Packing
-
-
-def last_position(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """``(..., H, 2)`` points, ``(..., H)`` validity -> ``(..., 2)`` last valid point (else 0)."""
-    h = valid.shape[-1]
-    last = h - 1 - valid.flip(-1).to(torch.uint8).argmax(-1)  # argmax: first True from the end
-    pos = points.gather(-2, last[..., None, None].expand(*last.shape, 1, 2)).squeeze(-2)
-    return torch.where(valid.any(-1, keepdim=True), pos, 0.0)
 
 
 def last_velocity(points: torch.Tensor, valid: torch.Tensor, span: int = 2) -> torch.Tensor:
