@@ -387,6 +387,8 @@ def _interaction(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from sammp_ext.plots.run import plot_run_curves, plot_scene
 
+    if not args.runs:
+        raise SammpError(f"plot {args.kind}: give a run folder or --model NAME")
     if args.kind == "curves":
         out = plot_run_curves(args.runs, args.out)
     else:
@@ -798,8 +800,6 @@ def _resolve_models(args: argparse.Namespace) -> None:
 
     if hasattr(args, "runs"):
         args.runs = [*args.runs, *(pretrained_path(name) for name in args.model or [])]
-        if not args.runs and args.command == "plot":
-            raise SammpError("give a run folder or --model NAME")
         return
     if (args.run is None) == (args.model is None):
         raise SammpError("give a run folder or --model NAME (one of them)")
