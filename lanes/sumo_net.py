@@ -7,9 +7,14 @@ parameters gets ``lanes on the edge - index`` (1 = leftmost of its edge). An int
 (junction) lane takes the id of the lane that leads into it, so a vehicle keeps the lane id
 it had until it enters the next edge.
 
-A centerline is one road lane: the lane segments of one id that connect, edge after edge
-(internal lanes included), joined into one polyline, so that a lane window can run across
-edge boundaries. Coordinates are the network's (the frame of SUMO's FCD ``x``, ``y``).
+Two kinds of lane tokens. ``sumo_centerlines``: one road lane, the lane segments of one id
+that connect, edge after edge (internal lanes included), joined into one polyline, so that
+a lane window can run across edge boundaries (the highway scenarios, whose lanes keep their
+ids along the road). ``sumo_route_centerlines``: every path a vehicle can drive from an
+entry lane to an exit lane through the junctions' internal lanes, as the routes of a
+lanelet2 map (``lanes.lanelet2.lanelet_routes``), so that a token follows the lane through a
+roundabout or an intersection, one token per way out (the generated roads). Coordinates are
+the network's (the frame of SUMO's FCD ``x``, ``y``).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pathlib import Path
 from typing import cast
 
 import numpy as np
+import shapely
 
 from lanes.centerline import Centerline
 from lanes.errors import LaneFileError
@@ -225,6 +231,60 @@ def _join(net: SumoNet, chain: Iterable[str]) -> Centerline | None:
     if len(points) < 2:
         return None
     return Centerline.from_points("+".join(chain), points, lane_id=net.lane_ids[chain[0]])
+
+
+def sumo_routes(net: SumoNet, *, max_routes: int = 4096) -> list[tuple[str, ...]]:
+    """Every route through the network: the simple paths along ``successors`` (internal
+    lanes included) from each lane no lane leads into (an entry) to a lane that leads nowhere
+    (an exit), or to where every successor is already on the path (a ring is gone round at
+    most once). Lanes on no such route (a ring without an entry) start routes of their own,
+    so every lane lies on a route. Depth-first, successors in their order in the file;
+    ``ValueError`` past ``max_routes``. The same definition as the lanelet2 maps' routes."""
+    has_pred = {s for succ in net.successors.values() for s in succ}
+    routes: list[tuple[str, ...]] = []
+    covered: set[str] = set()
+
+    def walk(start: str) -> None:
+        stack: list[tuple[str, ...]] = [(start,)]
+        while stack:
+            path = stack.pop()
+            nxt = [s for s in net.successors.get(path[-1], ()) if s not in path]
+            if not nxt:
+                routes.append(path)
+                covered.update(path)
+                if len(routes) > max_routes:
+                    raise ValueError(
+                        f"{net.path}: more than {max_routes} routes through the network; "
+                        "raise max_routes"
+                    )
+                continue
+            stack.extend((*path, s) for s in reversed(nxt))
+
+    for lane in sorted(net.lanes):
+        if lane not in has_pred:
+            walk(lane)
+    for lane in sorted(net.lanes):
+        if lane not in covered:
+            walk(lane)
+    return routes
+
+
+def sumo_route_centerlines(net: SumoNet, *, max_routes: int = 4096) -> list[Centerline]:
+    """The joined centerline of each of ``sumo_routes`` (named by its lanes, ``a_0+:j_0_0+b_0``,
+    ``lane_id`` that of its first lane), in the same order; degenerate ones left out."""
+    lines = [_join(net, route) for route in sumo_routes(net, max_routes=max_routes)]
+    return [c for c in lines if c is not None]
+
+
+def sumo_drivable_area(net: SumoNet) -> shapely.Geometry:
+    """The union of every lane (internal lanes included) as its shape widened to the lane's
+    width, flat ends: the network's drivable area (a shapely (Multi)Polygon)."""
+    strips = [
+        shapely.buffer(shapely.LineString(lane.shape), lane.width / 2, cap_style="flat")
+        for lane in net.lanes.values()
+        if len(lane.shape) >= 2
+    ]
+    return shapely.union_all(strips)
 
 
 def read_sumo_lanes(net_file: str | Path) -> list[Centerline]:
