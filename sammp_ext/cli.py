@@ -140,6 +140,7 @@ def _simulate(args: argparse.Namespace) -> int:
             "simulation.scenario": args.scenario,
             "simulation.seconds": args.seconds,
             "simulation.seed": args.seed,
+            "simulation.road_seed": args.road_seed,
         },
     )
     from sammp_ext.config import write_config
@@ -478,12 +479,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("simulate", help="simulate a built-in SUMO scenario")
+    p = sub.add_parser("simulate", help="simulate a built-in or generated road in SUMO")
     p.add_argument("--scenario", choices=_choices("simulation.scenario"), default=None)
     p.add_argument(
         "--seconds", type=POSITIVE_NUMBER, default=None, help="simulated seconds recorded"
     )
     p.add_argument("--seed", type=NON_NEGATIVE_INT, default=None)
+    p.add_argument(
+        "--road-seed",
+        type=NON_NEGATIVE_INT,
+        default=None,
+        help="a generated road's geometry (roundabout, intersection, winding-road, ramp-merge, "
+        "roads: the families in turn)",
+    )
     _add_out(p, "output folder", folder=True, required=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)

@@ -38,7 +38,10 @@ from sammp_ext.io import atomic_write_text
 # sammp_ext.data.sources.<kind with - as _> (its READER), a scenario the function of that name
 # in sammp_ext.simulation.scenarios; the command line's choices follow these.
 SourceKind = Literal["sumo", "ngsim", "deo-mat", "tracks", "interaction"]
-ScenarioName = Literal["ngsim-like", "merge", "curve", "us101"]
+FixedScenario = Literal["ngsim-like", "merge", "curve", "us101"]  # simulation/scenarios.py
+RoadFamily = Literal["roundabout", "intersection", "winding-road", "ramp-merge"]  # roads.py
+# the fixed roads, the generated families, and "roads": the families in turn by road seed
+ScenarioName = Literal[FixedScenario, RoadFamily, "roads"]
 
 Frame = Literal["world", "ego_heading"]  # model.frame (sammp_ext.models.frame)
 
@@ -171,7 +174,7 @@ class DataConfig(_Checked):
     units: Literal["m", "ft"] = "m"  # units of a generic tracks file
     lanes_dir: str = ""  # NGSIM: folder with the CAD centerlines101.txt / centerlines80.txt
     maps_dir: str = ""  # interaction: lanelet2 maps folder (default: maps/ beside the tracks)
-    locations: tuple[str, ...] = ()  # interaction: the location folders read (empty: all)
+    locations: tuple[str, ...] = ()  # interaction: location folders; sumo: roads (empty: all)
     max_speed_m_s: float = key(
         70.0, range=POSITIVE
     )  # prepare warns of one-second speeds above this (--strict: stop)
@@ -290,6 +293,20 @@ SCENARIO_DEFAULTS: dict[ScenarioName, dict[str, Any]] = {
         "bottleneck_levels": (1.0, 0.6, 0.4),
     },
 }
+# The generated roads (sammp_ext.simulation.roads) take the us101 calibration's drivers where
+# they fit (car following and lane changing: the same cars, other roads), SUMO's default
+# speed factors (urban limits, not a congested freeway's) and an urban demand per entry lane.
+_CALIBRATED_DRIVERS = (
+    "car_follow_model", "sigma", "tau", "accel", "decel", "lane_change_duration_s",
+    "lc_strategic", "lc_cooperative", "lc_speed_gain", "position_noise_m", "truck_fraction",
+)  # fmt: skip
+_ROAD_DEFAULTS: dict[str, Any] = {
+    **{k: SCENARIO_DEFAULTS["us101"][k] for k in _CALIBRATED_DRIVERS},
+    "warmup_s": 60.0,
+    "demand_veh_h_lane": 300.0,
+    "ramp_demand_veh_h": 500.0,
+}
+SCENARIO_DEFAULTS.update({name: _ROAD_DEFAULTS for name in (*typing.get_args(RoadFamily), "roads")})
 _C = TypeVar("_C")
 
 
@@ -324,7 +341,7 @@ class SimulationConfig(_Checked):
 
     scenario: ScenarioName = field(
         default="ngsim-like"
-    )  # built-in scenario; us101 gives its calibrated values to keys left out (docs/sumo.md)
+    )  # a fixed road, or a generated family (docs/sumo.md); us101 gives its calibration
     seconds: float = key(600.0, range=POSITIVE)  # simulated time after warm-up [s]
     warmup_s: float = key(60.0, range=NON_NEGATIVE)  # time simulated before recording starts [s]
     seed: int = key(
@@ -372,6 +389,12 @@ class SimulationConfig(_Checked):
     position_noise_m: float = key(
         0.0, range=NON_NEGATIVE
     )  # std of NGSIM-like position noise added to x and y [m]
+    road_seed: int = key(
+        0, range=NON_NEGATIVE, added=True
+    )  # generated roads: the seed of the geometry (simulation.roads)
+    road_seeds: tuple[int, ...] = key(
+        (), range=NON_NEGATIVE, added=True
+    )  # generated roads: one road per seed, a run each (x demand / bottleneck levels)
 
 
 @dataclass(frozen=True)

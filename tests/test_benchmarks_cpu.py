@@ -74,6 +74,10 @@ TINY: dict[str, Tiny] = {
         "test_model_efficiency_counts_flops_and_times_both_models",
         "--quick --latency-vehicles 4 --history 4 --horizon 3 --lanes 2 --points 4 --threads 1",
     ),
+    "road_generation.py": Tiny(
+        "test_road_generation_times_each_family_against_the_bare_sumo_run",
+        "--seeds 0 --seconds 20 --warmup 5 --out {tmp}/roads.md",
+    ),
     # not a script: the helper the others write their reports with
     "report.py": Tiny("test_report_heads_the_file_with_the_command_of_the_run", ""),
     "stats_throughput.py": Tiny(
@@ -255,6 +259,16 @@ def test_tracking_measures_the_tracker_the_solvers_and_the_model(run_script) -> 
         assert positive(r[1]) and math.isfinite(_number(r[2])) and _number(r[2]) >= 0, r
     pivots = re.search(r"emd_batch on \d+ problems: ([0-9.]+) pivots per problem", out)
     assert pivots is not None and float(pivots.group(1)) > 0
+
+
+def test_road_generation_times_each_family_against_the_bare_sumo_run(run_script) -> None:
+    _needs_sumo()
+    out = run_script("road_generation.py")
+    (rows,) = tables(out)
+    assert [r[0] for r in rows] == ["roundabout", "intersection", "winding-road", "ramp-merge"]
+    for r in rows:  # seconds, bare sumo seconds, ratio, vehicles, rows, the goal's verdict
+        assert all(positive(c) for c in r[1:6]), r
+        assert r[6].split()[0] in ("yes", "no"), r
 
 
 def test_trajectory_figures_draws_the_mechanics_figure(run_script, tmp_path: Path) -> None:

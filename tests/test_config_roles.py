@@ -54,7 +54,8 @@ HAND_WRITTEN_RANGES = {
         "demand_levels": POSITIVE, "bottleneck_levels": POSITIVE,
         "lane_change_duration_s": POSITIVE, "lc_strategic": NON_NEGATIVE,
         "lc_cooperative": between(0, 1), "lc_speed_gain": NON_NEGATIVE,
-        "position_noise_m": NON_NEGATIVE,
+        "position_noise_m": NON_NEGATIVE, "road_seed": NON_NEGATIVE,
+        "road_seeds": NON_NEGATIVE,
     },
     "model": {
         "feature_size": AT_LEAST_ONE, "heads": AT_LEAST_ONE, "n_mix": AT_LEAST_ONE,

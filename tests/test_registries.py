@@ -14,6 +14,7 @@ from sammp_ext.config import SECTIONS
 from sammp_ext.data import sources as sources_package
 from sammp_ext.data.sources import SOURCES, reader
 from sammp_ext.plots.run import SCENE_FIGURES
+from sammp_ext.simulation.roads import ROAD_FAMILIES
 from sammp_ext.simulation.scenarios import SCENARIOS
 
 
@@ -46,7 +47,11 @@ def test_the_readers_are_the_configs_source_kinds() -> None:
 
 
 def test_the_scenarios_are_the_configs_scenario_names() -> None:
-    assert set(SCENARIOS) == literal("simulation.scenario")
+    """Each name is a fixed road of scenarios.py or a family of roads.py, or ``roads`` (the
+    families in turn); no name is both, none is missing."""
+    fixed, families = set(SCENARIOS), set(ROAD_FAMILIES)
+    assert not fixed & families and "roads" not in fixed | families
+    assert fixed | families | {"roads"} == literal("simulation.scenario")
 
 
 @pytest.mark.parametrize(

@@ -410,6 +410,8 @@ def source_options(config: Config) -> dict[str, Any]:
         return {"hz": hz, "units": config.data.units}
     if kind == "ngsim" and config.data.lanes_dir:
         return {"lanes_dir": config.data.lanes_dir}
+    if kind == "sumo" and config.data.locations:
+        return {"locations": list(config.data.locations)}
     if kind == "interaction":
         return {
             "maps_dir": config.data.maps_dir,

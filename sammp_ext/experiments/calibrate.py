@@ -299,7 +299,7 @@ def search_space(base: SimulationConfig) -> dict[str, tuple[float, float, bool] 
     space = dict(SEARCH_SPACE)
     if scenario.bottleneck_edge is None:
         del space["bottleneck_speed_m_s"]
-    if all(entry.main for entry in scenario.entries):
+    if not scenario.has_ramp:
         del space["ramp_demand_veh_h"]
     return space
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sammp_ext.config import SimulationConfig
+from sammp_ext.simulation.roads import Road, road_flows
 from sammp_ext.simulation.scenarios import Scenario
 from sammp_ext.simulation.xml_files import write_xml
 
@@ -43,8 +44,9 @@ def _g(v: float) -> str:
     return f"{v:.6g}"
 
 
-def routes_xml(scenario: Scenario, config: SimulationConfig) -> ET.Element:
-    """The ``routes`` document for the scenario's entries, from time 0 to the end."""
+def routes_xml(scenario: Scenario | Road, config: SimulationConfig) -> ET.Element:
+    """The ``routes`` document for the scenario's entries, from time 0 to the end (a
+    generated road: its origin-destination flows, ``roads.road_flows``)."""
     root = ET.Element("routes")
     dist = ET.SubElement(root, "vTypeDistribution", id="traffic")
     share = {"car": 1.0 - config.truck_fraction, "truck": config.truck_fraction}
@@ -78,6 +80,9 @@ def routes_xml(scenario: Scenario, config: SimulationConfig) -> ET.Element:
             probability=_g(share[vt.id]),
         )
     end = config.warmup_s + config.seconds
+    if isinstance(scenario, Road):
+        root.extend(road_flows(scenario, config, end))
+        return root
     for entry in scenario.entries:
         routes = ET.SubElement(root, "routeDistribution", id=f"from_{entry.edge}")
         for k, (edges, probability) in enumerate(entry.routes):
@@ -112,6 +117,6 @@ def routes_xml(scenario: Scenario, config: SimulationConfig) -> ET.Element:
     return root
 
 
-def write_routes(scenario: Scenario, config: SimulationConfig, out: Path) -> Path:
+def write_routes(scenario: Scenario | Road, config: SimulationConfig, out: Path) -> Path:
     """Write ``out/routes.rou.xml`` (atomically) and return its path."""
     return write_xml(routes_xml(scenario, config), out / ROUTES_FILE)

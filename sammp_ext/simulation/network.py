@@ -9,6 +9,7 @@ from pathlib import Path
 from lanes.sumo_net import LANE_ID_PARAM
 from sammp_ext.io import atomic_path
 from sammp_ext.simulation.binaries import SumoError, find_binary, sumo_env
+from sammp_ext.simulation.roads import Road, road_plain_xml
 from sammp_ext.simulation.scenarios import Scenario
 from sammp_ext.simulation.xml_files import write_xml
 
@@ -55,18 +56,25 @@ def plain_xml(scenario: Scenario) -> dict[str, ET.Element]:
     return {"nod": nodes, "edg": edges, "con": connections}
 
 
-def build_network(scenario: Scenario, out: Path) -> Path:
-    """Write ``out/network.{nod,edg,con}.xml`` and compile ``out/network.net.xml``."""
+def build_network(scenario: Scenario | Road, out: Path) -> Path:
+    """Write ``out/network.{nod,edg,con}.xml`` and compile ``out/network.net.xml``; a
+    generated road has no ``con`` file: netconvert makes its connections."""
+    documents = road_plain_xml(scenario) if isinstance(scenario, Road) else plain_xml(scenario)
     files = {}
-    for kind, root in plain_xml(scenario).items():
+    for kind, root in documents.items():
         files[kind] = write_xml(root, out / f"network.{kind}.xml")
+    connections = ["--connection-files", str(files["con"])] if "con" in files else []
+    # a generated road's junctions: internal lanes of 20 points instead of 5, so that a path
+    # through a roundabout or a turn is a smooth curve (a 5-point left turn has 27 degree kinks)
+    detail = ["--junctions.internal-link-detail", "20"] if isinstance(scenario, Road) else []
     net = out / NET_FILE
     with atomic_path(net, suffix=".net.xml") as tmp:  # netconvert reads the format from it
         cmd = [
             str(find_binary("netconvert")),
             "--node-files", str(files["nod"]),
             "--edge-files", str(files["edg"]),
-            "--connection-files", str(files["con"]),
+            *connections,
+            *detail,
             "--output-file", str(tmp),
             "--offset.disable-normalization", "true",  # network frame = scenario frame
             "--no-turnarounds", "true",

@@ -13,16 +13,23 @@ from __future__ import annotations
 import os
 import re
 import subprocess
+import typing
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from sammp_ext.config import SimulationConfig
+from sammp_ext.config import RoadFamily, SimulationConfig
 from sammp_ext.data.sources.sumo_format import FCD_FILE
 from sammp_ext.io import atomic_path
 from sammp_ext.progress import progress_bar
 from sammp_ext.simulation.binaries import SumoError, find_binary, sumo_env
 
 STEP_S = 0.1
+# Junctions without teleports can lock for good (a vehicle that entered a junction it cannot
+# leave blocks its foes, who block it back): on the generated roads a vehicle stopped in a
+# junction for 15 s is ignored by its foes, and a driver waiting at a yield line takes gaps
+# that grow smaller after 30 s of waiting (SUMO's impatience), as a queue of real drivers does.
+GENERATED_ROAD_OPTIONS = ["--ignore-junction-blocker", "15", "--time-to-impatience", "30"]
+GENERATED_SCENARIOS = (*typing.get_args(RoadFamily), "roads")
 LOG_FILE = "sumo.log"
 STATISTICS_FILE = "statistics.xml"
 _STEP = re.compile(rb"Step #(\d+(?:\.\d+)?)")
@@ -53,6 +60,7 @@ def sumo_arguments(net: str, routes: str, fcd: str, config: SimulationConfig) ->
         "--log", LOG_FILE,
         "--xml-validation", "never",
         "--duration-log.statistics", "true",
+        *(GENERATED_ROAD_OPTIONS if config.scenario in GENERATED_SCENARIOS else []),
     ]  # fmt: skip
 
 

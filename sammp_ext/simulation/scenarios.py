@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sammp_ext.config import ScenarioName
+from sammp_ext.config import FixedScenario
 
 LANE_WIDTH_M = 3.7  # 12 ft, as NGSIM's freeways
 
@@ -70,6 +70,11 @@ class Scenario:
 
     def edge(self, edge_id: str) -> Edge:
         return next(e for e in self.edges if e.id == edge_id)
+
+    @property
+    def has_ramp(self) -> bool:
+        """Some entry takes the ramp demand (``simulation.ramp_demand_veh_h``)."""
+        return any(not entry.main for entry in self.entries)
 
 
 def _straight(y0: float, y1: float, x: float = 0.0) -> tuple[tuple[float, float], ...]:
@@ -318,11 +323,11 @@ def us101() -> Scenario:
     )
 
 
-# Each name of the config's ScenarioName is the function of that name here ("-" as "_"): its
+# Each name of the config's FixedScenario is the function of that name here ("-" as "_"): its
 # road. The rest of what the name gives (drivers, demand, a grid of traffic states: us101's
 # calibration) is sammp_ext.config.SCENARIO_DEFAULTS, which every SimulationConfig of that
 # scenario takes for the keys it is not given, so simulate, calibrate, build_cache and the
 # ablations all get the same scenario from the same name.
 SCENARIOS: dict[str, Callable[..., Scenario]] = {
-    name: globals()[name.replace("-", "_")] for name in typing.get_args(ScenarioName)
+    name: globals()[name.replace("-", "_")] for name in typing.get_args(FixedScenario)
 }

@@ -29,6 +29,7 @@ from sammp_ext.progress import progress_bar
 from sammp_ext.simulation.binaries import sumo_version
 from sammp_ext.simulation.demand import ROUTES_FILE, VEHICLE_TYPES, write_routes
 from sammp_ext.simulation.network import NET_FILE, build_network
+from sammp_ext.simulation.roads import LANE_WIDTH_M, ROAD_FAMILIES, Road, generate_road
 from sammp_ext.simulation.run import (
     STEP_S,
     read_statistics,
@@ -78,47 +79,75 @@ def simulation_is_current(config: SimulationConfig, out: Path) -> bool:
 
 
 def _as_dict(config: SimulationConfig) -> dict[str, Any]:
-    """The config as JSON stores it (tuples as lists)."""
-    return cast(dict[str, Any], json.loads(json.dumps(dataclasses.asdict(config))))
+    """The config as JSON stores it (tuples as lists); a key added later (``added``) only
+    when it is not at its default, so that the runs written before it stay current."""
+    values = {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if not (f.metadata.get("added") and getattr(config, f.name) == f.default)
+    }
+    return cast(dict[str, Any], json.loads(json.dumps(values)))
 
 
 def is_set(config: SimulationConfig) -> bool:
-    """The config asks for several runs (demand or bottleneck levels)."""
-    return bool(config.demand_levels or config.bottleneck_levels)
+    """The config asks for several runs (road seeds, demand or bottleneck levels)."""
+    return bool(config.road_seeds or config.demand_levels or config.bottleneck_levels)
 
 
 def level_runs(config: SimulationConfig) -> list[tuple[str, SimulationConfig]]:
-    """The runs of a set: (subfolder, config of that run), one per demand level x
-    bottleneck level (a grid of traffic states, free flow to jam). A demand level scales
-    both demands, a bottleneck level the bottleneck's speed limit; run k uses seed
-    ``seed + k``, so the runs are independent draws."""
+    """The runs of a set: (subfolder, config of that run), one per road seed x demand level
+    x bottleneck level (roads, and a grid of traffic states from free flow to jam). A demand
+    level scales both demands, a bottleneck level the bottleneck's speed limit; run k uses
+    seed ``seed + k``, so the runs are independent draws."""
+    roads = config.road_seeds or (config.road_seed,)
     demands = config.demand_levels or (1.0,)
     bottlenecks = config.bottleneck_levels or (1.0,)
     runs = []
-    for k, (level, bottleneck) in enumerate(itertools.product(demands, bottlenecks)):
-        name = f"demand-{level:g}"
+    grid = itertools.product(roads, demands, bottlenecks)
+    for k, (road, level, bottleneck) in enumerate(grid):
+        parts = [f"road-{road}"] if config.road_seeds else []
+        if config.demand_levels or not parts:
+            parts.append(f"demand-{level:g}")
         if config.bottleneck_levels:
-            name += f"-bottleneck-{bottleneck:g}"
+            parts.append(f"bottleneck-{bottleneck:g}")
         run = dataclasses.replace(
             config,
             demand_veh_h_lane=config.demand_veh_h_lane * level,
             ramp_demand_veh_h=config.ramp_demand_veh_h * level,
             bottleneck_speed_m_s=config.bottleneck_speed_m_s * bottleneck,
             seed=config.seed + k,
+            road_seed=road,
+            road_seeds=(),
             demand_levels=(),
             bottleneck_levels=(),
         )
-        runs.append((name, run))
+        runs.append(("-".join(parts), run))
     return runs
 
 
-def check_config(config: SimulationConfig) -> Scenario:
-    """The config's scenario; ConfigError for values SUMO would refuse or silently misread."""
-    if config.scenario not in SCENARIOS:
+def check_config(config: SimulationConfig) -> Scenario | Road:
+    """The config's road (a fixed scenario or the generated road of ``road_seed``);
+    ConfigError for values SUMO would refuse or silently misread."""
+    generated = config.scenario in (*ROAD_FAMILIES, "roads")
+    if config.scenario not in SCENARIOS and not generated:
+        names = [*SCENARIOS, *ROAD_FAMILIES, "roads"]
         raise ConfigError(
-            f"simulation.scenario: expected one of {', '.join(SCENARIOS)}, got {config.scenario!r}"
+            f"simulation.scenario: expected one of {', '.join(names)}, got {config.scenario!r}"
         )
-    scenario = SCENARIOS[config.scenario]()
+    if not generated and (config.road_seeds or config.road_seed):
+        raise ConfigError(
+            f"simulation.road_seed / road_seeds: scenario {config.scenario!r} is a fixed road; "
+            f"expected them for a generated one ({', '.join([*ROAD_FAMILIES, 'roads'])})"
+        )
+    if len(set(config.road_seeds)) < len(config.road_seeds):
+        raise ConfigError(
+            f"simulation.road_seeds: expected distinct seeds, got {config.road_seeds!r}"
+        )
+    scenario: Scenario | Road = (
+        generate_road(config.scenario, config.road_seed)
+        if generated
+        else SCENARIOS[config.scenario]()
+    )
     checks: list[tuple[str, bool, str]] = [
         ("seconds", config.seconds >= STEP_S, f">= {STEP_S}"),
         ("warmup_s", config.warmup_s >= 0, ">= 0"),
@@ -170,8 +199,7 @@ def check_config(config: SimulationConfig) -> Scenario:
             for e in scenario.edges
         )
         scenario = dataclasses.replace(scenario, edges=edges)
-    has_ramp = any(not entry.main for entry in scenario.entries)
-    if config.demand_veh_h_lane == 0 and (config.ramp_demand_veh_h == 0 or not has_ramp):
+    if config.demand_veh_h_lane == 0 and (config.ramp_demand_veh_h == 0 or not scenario.has_ramp):
         raise ConfigError(
             "simulation.demand_veh_h_lane: no traffic (the main-road demand is 0 and the "
             f"scenario {config.scenario!r} gets no ramp demand); expected a demand > 0"
@@ -248,6 +276,27 @@ def _simulate_one(config: SimulationConfig, out: Path, *, progress: bool) -> Sim
     version = sumo_version()
     net = build_network(scenario, out)
     routes = write_routes(scenario, config, out)
+    if isinstance(scenario, Road):
+        about: dict[str, Any] = {
+            "name": scenario.name,
+            "family": scenario.family,
+            "road_seed": scenario.seed,
+            "parameters": scenario.parameters,
+            "lane_tokens": "routes",
+            "lane_width_m": LANE_WIDTH_M,
+            "study_area": None,
+            "reference_lane": None,
+            "lane_roles": {},
+        }
+    else:
+        about = {
+            "name": scenario.name,
+            "lane_tokens": "road lanes",
+            "lane_width_m": scenario.lane_width_m,
+            "study_area": None if scenario.study_area is None else list(scenario.study_area),
+            "reference_lane": scenario.reference_lane,
+            "lane_roles": {str(k): v for k, v in sorted(scenario.lane_roles.items())},
+        }
     start = time.perf_counter()
     fcd = run_sumo(net, routes, config, out, progress=progress)
     sumo_s = time.perf_counter() - start
@@ -261,13 +310,7 @@ def _simulate_one(config: SimulationConfig, out: Path, *, progress: bool) -> Sim
         "sumo_version": version,
         "hz": round(1 / STEP_S),
         "files": {"net": NET_FILE, "routes": ROUTES_FILE, "fcd": FCD_FILE},
-        "scenario": {
-            "name": scenario.name,
-            "lane_width_m": scenario.lane_width_m,
-            "study_area": None if scenario.study_area is None else list(scenario.study_area),
-            "reference_lane": scenario.reference_lane,
-            "lane_roles": {str(k): v for k, v in sorted(scenario.lane_roles.items())},
-        },
+        "scenario": about,
         "vehicle_types": {
             vt.id: {"vehicle_class": vt.vehicle_class, "length": vt.length, "width": vt.width}
             for vt in VEHICLE_TYPES

@@ -13,13 +13,19 @@ Reads ``simulation.json`` (the config and vehicle types), ``fcd.parquet`` (SUMO'
 - ``length``, ``width``, ``vehicle_class`` from the vehicle type.
 
 ``centerlines`` are the network's joined road lanes, ``reference_line`` the centerline of
-the scenario's reference lane (a main lane spanning the road).
+the scenario's reference lane (a main lane spanning the road). A generated road
+(``simulation.roads``: ``scenario.lane_tokens = "routes"`` in ``simulation.json``) has no
+reference lane and no road axis: its centerlines are the routes through the network,
+entry lane to exit lane through the junctions' internal lanes
+(``lanes.sumo_net.sumo_route_centerlines``, the lanelet2 maps' lane tokens), and its
+recording is named ``<road>/seed<seed>`` (``roundabout-3/seed7``): the road is its location,
+as an INTERACTION location, which ``locations`` selects.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, cast
 
@@ -30,7 +36,7 @@ import pyarrow.parquet as pq
 
 from lanes import Centerline
 from lanes.errors import LaneFileError
-from lanes.sumo_net import read_sumo_net, sumo_centerlines
+from lanes.sumo_net import read_sumo_net, sumo_centerlines, sumo_route_centerlines
 from sammp_ext.data.schema import Recording, make_tracks_table
 from sammp_ext.data.sources._parse import decode_text
 from sammp_ext.data.sources.noise import position_noise
@@ -125,26 +131,44 @@ def _lookup(
     return cast(np.ndarray, np.array([table[n] for n in names], dtype=dtype)[codes])
 
 
-def read_sumo(path: str | Path) -> Iterator[Recording]:
+def read_sumo(path: str | Path, *, locations: Sequence[str] = ()) -> Iterator[Recording]:
     """The recordings of a ``simulate`` output folder: one ``Recording`` at 10 Hz, or for a
-    set of demand levels (``simulation.demand_levels``) one per level, in the set's order.
+    set (road seeds, demand or bottleneck levels) one per run, in the set's order.
+    ``locations``: only the runs of these generated roads (``run_locations``; empty: all),
+    a name that no run has is a DataError.
 
     The folder's ``simulation.json`` is read and checked at the call; each run's files are
     read when its recording is asked for."""
     folder = Path(path)
+    runs = run_locations(folder)
+    if locations:
+        unknown = sorted(set(locations) - set(runs.values()))
+        if unknown:
+            raise DataError(
+                f"{folder}: no run of the road {unknown[0]!r}; the folder has "
+                f"{', '.join(sorted(set(runs.values()))) or 'no generated road'}"
+            )
+        runs = {run: road for run, road in runs.items() if road in locations}
+    return _recordings(list(runs))
+
+
+def run_locations(path: str | Path) -> dict[Path, str]:
+    """Each run folder of a ``simulate`` output folder (itself, or the runs of a set) ->
+    its location: the generated road's name, ``""`` for a fixed scenario."""
+    folder = Path(path)
     info = _read_info(folder)
     if info["format"] == SET_FORMAT:
-        return _set_recordings(folder, _key(info, folder / INFO_FILE, "runs"))
-    return _run_recordings(folder, info)
+        out: dict[Path, str] = {}
+        for run in _key(info, folder / INFO_FILE, "runs"):
+            out.update(run_locations(folder / str(run)))
+        return out
+    scenario = info.get("scenario", {})
+    return {folder: str(scenario["name"]) if scenario.get("lane_tokens") == "routes" else ""}
 
 
-def _set_recordings(folder: Path, runs: list[Any]) -> Iterator[Recording]:
-    for run in runs:
-        yield from read_sumo(folder / str(run))
-
-
-def _run_recordings(folder: Path, info: dict[str, Any]) -> Iterator[Recording]:
-    yield _read_run(folder, info)
+def _recordings(folders: list[Path]) -> Iterator[Recording]:
+    for folder in folders:
+        yield _read_run(folder, _read_info(folder))
 
 
 def _read_run(folder: Path, info: dict[str, Any]) -> Recording:
@@ -192,7 +216,13 @@ def _read_run(folder: Path, info: dict[str, Any]) -> Recording:
             correlation_s=float(_key(info, info_path, "position_noise", "correlation_s")),
         )
         x, y = x + e[:, 0], y + e[:, 1]
-    name = f"sumo-{config['scenario']}-seed{config['seed']}"
+    about = info.get("scenario", {})
+    routes = about.get("lane_tokens") == "routes"  # a generated road
+    name = (
+        f"{about['name']}/seed{config['seed']}"
+        if routes
+        else f"sumo-{config['scenario']}-seed{config['seed']}"
+    )
     tracks = make_tracks_table(
         source=fcd_path,
         recording=name,
@@ -206,6 +236,15 @@ def _read_run(folder: Path, info: dict[str, Any]) -> Recording:
         width=width,
         vehicle_class=cls,
     )
+    if routes:
+        return Recording(
+            name=name,
+            hz=hz,
+            tracks=tracks,
+            centerlines=tuple(sumo_route_centerlines(net)),
+            reference_line=None,
+            sources=(info_path, fcd_path, net_path),
+        )
     centerlines = sumo_centerlines(net)
     return Recording(
         name=name,
