@@ -335,5 +335,5 @@ def test_a_bom_in_every_toml_file_reads_as_the_same_file(tmp_path: Path) -> None
         for name, text in files.items():
             (folder / name).write_bytes(bom + text.encode())
         assert load_config(folder / "tiny.toml").model.heads == 2
-        assert load_interaction(folder / "exp.toml").held_out == ("B",)
+        assert load_interaction(folder / "exp.toml").held_out == {"B": ("B",)}
         assert len(load_ablation(folder / "abl.toml").variants) == 2

@@ -1,18 +1,23 @@
-"""The INTERACTION experiment: SAMMP and its lane variant on real roundabouts and intersections.
+"""The held-out locations experiment: SAMMP and its lane variant trained on some locations and
+scored on others, on INTERACTION's real roundabouts and intersections or on generated roads.
 
-An experiment file (``configs/interaction/experiment.toml``) names the training config (its
-``data.locations`` are the training locations; its caches split by file: the official
-validation files are the validation split), the held-out locations, the variants and the
-seeds. ``run_interaction`` then:
+An experiment file (``configs/interaction/experiment.toml``, ``configs/roads/*.toml``) names
+the training config (its ``data.locations`` are the training locations: INTERACTION's
+caches split by file, the official validation files being the validation split; generated
+roads split by vehicle id, i.e. by time, into train, validation and test), the held-out
+locations (alone, or in named groups), the variants and the seeds. ``run_interaction`` then:
 
-1. prepares the training cache and one cache per held-out location (every file of it);
+1. builds the training cache (simulating generated roads first) and one cache per held-out
+   target (every file of its locations);
 2. trains every variant x seed (``train_runs``, best checkpoint by the validation MNLL: the
    one selection made, on the training locations' validation files);
-3. scores each trained model once on the training locations' validation files and once on
-   each held-out location (``scores/<run>.json``, reused when present: nothing is chosen by
-   the held-out scores), and the CV Kalman baseline fitted on the training split;
-4. writes ``results.json``, ``results.md`` (means over seeds with 95 % t intervals, the lane
-   variant against the base model by Welch's interval over seeds) and ``results.png``.
+3. scores each trained model once on the training locations' validation files (and test
+   split, when split by id) and once on each held-out target (``scores/<run>.json``,
+   reused when present: nothing is chosen by the held-out scores), and the CV Kalman
+   baseline fitted on the training split;
+4. writes ``results.json``, ``results.md`` (means over seeds with 95 % t intervals, the
+   ``compare`` pairs, lane - base by default, by Welch's interval over seeds) and
+   ``results.png``.
 
 Scores (``score_dataset``), at 1, 2 and 3 s, per location and pooled, as the INTERACTION
 challenge defines them (``sammp_ext.metrics.interaction``): marginal minADE6, minFDE6 and MR
@@ -42,12 +47,13 @@ from scipy import stats
 from torch import Tensor
 
 from lanes.lanelet2 import read_lanelet2
+from lanes.sumo_net import read_sumo_net, sumo_drivable_area
 from sammp_ext.canvas import new_figure, save_png
 from sammp_ext.config import Config, load_config, read_toml
 from sammp_ext.data.batch import SceneBatch
 from sammp_ext.data.dataset import SceneDataset
-from sammp_ext.data.prepare import prepare_from_config
 from sammp_ext.data.sources.interaction import find_interaction_files, map_file
+from sammp_ext.data.sources.sumo import run_locations
 from sammp_ext.errors import ConfigError
 from sammp_ext.evaluation import fit_baseline
 from sammp_ext.inference.track import track_batch
@@ -57,6 +63,8 @@ from sammp_ext.metrics.interaction import joint_metrics, marginal_metrics
 from sammp_ext.metrics.intervals import seed_interval
 from sammp_ext.progress import progress_bar
 from sammp_ext.runs import load_trained
+from sammp_ext.simulation import build_cache
+from sammp_ext.simulation.network import NET_FILE
 from sammp_ext.training import train_runs
 
 HORIZONS_S = (1.0, 2.0, 3.0)
@@ -64,6 +72,7 @@ K = 6  # modes scored, as the challenge
 OFF_ROAD_SAMPLES = 8  # draws per mixture component for the mass off the lanelet polygons
 POOLED = "all"  # the key of the scores pooled over locations
 VALIDATION = "validation"  # the training locations' official validation files
+SEEN_TEST = "seen-test"  # the training locations' test split (split by vehicle id)
 MARGINAL = ("min_ade", "min_fde", "mr")
 JOINT = ("min_joint_ade", "min_joint_fde", "min_joint_mr")
 # every score of a location, each (H,): name -> what it is
@@ -91,24 +100,33 @@ class InteractionExperiment:
     path: Path
     description: str
     config: Path
-    held_out: tuple[str, ...]
+    held_out: dict[str, tuple[str, ...]]  # target name -> its locations (one, or a group)
     seeds: tuple[int, ...]
     variants: dict[str, tuple[tuple[str, Any], ...]]
     out: Path
     trajectories: bool
     max_scenes: int
+    compare: tuple[tuple[str, str], ...] = ()  # (a, b): a - b over seeds (Welch)
+
+    @property
+    def held_out_locations(self) -> tuple[str, ...]:
+        return tuple(loc for group in self.held_out.values() for loc in group)
 
 
 def load_interaction(path: str | Path) -> InteractionExperiment:
     """Read an experiment file (TOML: ``description``, ``config`` and ``out`` relative to the
     repository root (the file's folder's parent's parent) or absolute, ``held_out``,
-    ``seeds``, ``[variants.NAME]`` tables of ``section.key = value`` overrides,
-    ``trajectories``); a ConfigError names the file and the key."""
+    ``seeds``, ``[variants.NAME]`` tables of ``section.key = value`` overrides (``{seed}``
+    in a string value is the run's seed: ``train.init = "results/x/runs/lane-s{seed}"``),
+    ``trajectories``, ``compare``: pairs ``[a, b]`` of variants compared as a - b over seeds,
+    by default lane - base where both exist); a ConfigError names the file and the key.
+    ``held_out`` lists locations, each scored alone, or groups ``{name = "unseen",
+    locations = [...]}`` scored as one target (one cache) with a row per location."""
     path = Path(path)
     raw = read_toml(path, "the experiment file")
     known = {
         "description", "config", "held_out", "seeds", "variants", "out", "trajectories",
-        "max_scenes",
+        "max_scenes", "compare",
     }  # fmt: skip
     unknown = sorted(set(raw) - known)
     if unknown:
@@ -138,11 +156,39 @@ def load_interaction(path: str | Path) -> InteractionExperiment:
             raise ConfigError(f"{path}: variants.{name}: expected [variants.{name}.SECTION] keys")
     config = root / need("config", str, "the training config's path")
     out = root / need("out", str, "the output folder")
+    groups: dict[str, tuple[str, ...]] = {}
+    for item in held_out:
+        if isinstance(item, str):
+            groups[item] = (item,)
+        elif (
+            isinstance(item, dict)
+            and set(item) == {"name", "locations"}
+            and isinstance(item["name"], str)
+            and isinstance(item["locations"], list)
+            and all(isinstance(loc, str) for loc in item["locations"])
+        ):
+            groups[item["name"]] = tuple(item["locations"])
+        else:
+            raise ConfigError(
+                f'{path}: held_out: expected location names or tables {{name = "...", '
+                f"locations = [...]}}, got {item!r}"
+            )
+    compare = raw.get("compare")
+    if compare is None:
+        compare = [["lane", "base"]] if {"lane", "base"} <= set(resolved) else []
+    if not isinstance(compare, list) or not all(
+        isinstance(pair, list) and len(pair) == 2 and set(pair) <= set(resolved) for pair in compare
+    ):
+        raise ConfigError(
+            f"{path}: compare: expected pairs [a, b] of variants ({', '.join(resolved)}), "
+            f"got {compare!r}"
+        )
     return InteractionExperiment(
         path=path,
         description=str(raw.get("description", "")),
         config=config,
-        held_out=tuple(str(h) for h in held_out),
+        held_out=groups,
+        compare=tuple((str(a), str(b)) for a, b in compare),
         seeds=tuple(seeds),
         variants=resolved,
         out=out,
@@ -160,7 +206,7 @@ def _count(value: object, path: Path) -> int:
 def training_config(experiment: InteractionExperiment) -> Config:
     """The training config; a held-out location among its locations is a ConfigError."""
     config = load_config(experiment.config)
-    shared = sorted(set(config.data.locations) & set(experiment.held_out))
+    shared = sorted(set(config.data.locations) & set(experiment.held_out_locations))
     if shared or not config.data.locations:
         raise ConfigError(
             f"{experiment.path}: the training config {experiment.config} must name its "
@@ -169,17 +215,34 @@ def training_config(experiment: InteractionExperiment) -> Config:
     return config
 
 
-def held_out_config(config: Config, location: str) -> Config:
-    """The cache config of one held-out location: every file of it, the same protocol."""
+def held_out_config(config: Config, name: str, locations: Sequence[str] = ()) -> Config:
+    """The cache config of a held-out target: every file (every split) of its locations
+    (``name`` alone by default), the same protocol."""
     return config.replace(
-        **{"data.locations": [location], "data.cache": f"{config.data.cache}-{location}"}
+        **{
+            "data.locations": list(locations or [name]),
+            "data.cache": f"{config.data.cache}-{name}",
+        }
     )
 
 
 def run_config(experiment: InteractionExperiment, variant: str, seed: int) -> Config:
+    overrides = {
+        key: value.format(seed=seed) if isinstance(value, str) else value
+        for key, value in experiment.variants[variant]
+    }
     return training_config(experiment).replace(
-        **dict(experiment.variants[variant]), **{"train.seed": seed, "name": f"{variant}-s{seed}"}
+        **overrides, **{"train.seed": seed, "name": f"{variant}-s{seed}"}
     )
+
+
+def seen_targets(config: Config) -> dict[str, tuple[Config, tuple[str, ...]]]:
+    """The targets on the training locations: their validation files (INTERACTION's split by
+    file), or with a split by vehicle id (generated roads: by time) their validation and test
+    parts, the test part never used for a choice."""
+    if config.scenes.split == "ids":
+        return {VALIDATION: (config, ("val",)), SEEN_TEST: (config, ("test",))}
+    return {VALIDATION: (config, ("val",))}
 
 
 # --- scoring ----------------------------------------------------------------------------
@@ -365,8 +428,19 @@ def _mean(values: np.ndarray, ok: np.ndarray) -> np.ndarray:
 
 
 def drivable_areas(config: Config, locations: Sequence[str]) -> dict[str, shapely.Geometry]:
-    """Each location's drivable area (the union of its lanelet polygons, prepared for fast
-    point tests), from the map the reader finds for it (``map_file``) under ``data.raw``."""
+    """Each location's drivable area, prepared for fast point tests: INTERACTION's the union
+    of its lanelet polygons, from the map the reader finds for it (``map_file``) under
+    ``data.raw``; a generated road's the union of its network's lanes
+    (``lanes.sumo_net.sumo_drivable_area``)."""
+    if config.data.source == "sumo":
+        folders = {loc: run for run, loc in run_locations(config.data.raw).items()}
+        areas = {}
+        for location in locations:
+            if location in folders:
+                area = sumo_drivable_area(read_sumo_net(folders[location] / NET_FILE))
+                shapely.prepare(area)
+                areas[location] = area
+        return areas
     tracks = {loc: path for loc, _, path in reversed(find_interaction_files(config.data.raw))}
     areas = {}
     for location in locations:
@@ -395,19 +469,23 @@ def run_interaction(
 ) -> InteractionResult:
     """Prepare, train, score once and summarise (see the module doc)."""
     config = training_config(experiment)
-    prepare_from_config(config, progress=progress)
-    held = {loc: held_out_config(config, loc) for loc in experiment.held_out}
+    build_cache(config, progress=progress)
+    held = {
+        name: held_out_config(config, name, locations)
+        for name, locations in experiment.held_out.items()
+    }
     for held_config in held.values():
-        prepare_from_config(held_config, progress=progress)
+        build_cache(held_config, progress=progress)
     jobs_list = []
     for variant in experiment.variants:
         for seed in experiment.seeds:
             run = run_config(experiment, variant, seed)
             jobs_list.append((run, Path(run.data.cache), experiment.out / "runs" / run.name))
     train_runs(jobs_list, jobs=jobs, progress=progress)
-    areas = drivable_areas(config, [*config.data.locations, *experiment.held_out])
-    targets: dict[str, tuple[Config, tuple[str, ...]]] = {VALIDATION: (config, ("val",))}
-    targets.update({loc: (c, ("train", "val")) for loc, c in held.items()})
+    areas = drivable_areas(config, [*config.data.locations, *experiment.held_out_locations])
+    targets = seen_targets(config)
+    every_split = ("train", "val", "test") if config.scenes.split == "ids" else ("train", "val")
+    targets.update({name: (c, every_split) for name, c in held.items()})
     scores_dir = experiment.out / "scores"
     scores: dict[str, dict[str, Any]] = {}
     for _, _, run_dir in jobs_list:
@@ -585,6 +663,11 @@ def _welch(a: Sequence[float], b: Sequence[float], level: float = 0.95) -> dict[
     return {"diff": diff, "low": diff - half, "high": diff + half, "p": p}
 
 
+def difference_key(a: str, b: str) -> str:
+    """The summary's key of variant ``a`` minus variant ``b`` (``lane_minus_base``)."""
+    return f"{a}_minus_{b}"
+
+
 def summarize(
     experiment: InteractionExperiment, scores: Mapping[str, Mapping[str, Any]]
 ) -> dict[str, Any]:
@@ -614,14 +697,14 @@ def summarize(
                     for name in [*SCORES, "count"]
                     if any(name in r for r in runs)
                 }
-            if {"base", "lane"} <= set(experiment.variants):
-                entry["lane_minus_base"] = {
+            for a, b in experiment.compare:
+                entry[difference_key(a, b)] = {
                     name: [
-                        _welch(lane["values"], base["values"]) if lane and base else None
-                        for lane, base in zip(entry["lane"][name], entry["base"][name], strict=True)
+                        _welch(x["values"], y["values"]) if x and y else None
+                        for x, y in zip(entry[a][name], entry[b][name], strict=True)
                     ]
-                    for name in entry["lane"]
-                    if name in entry["base"] and name != "count"
+                    for name in entry[a]
+                    if name in entry[b] and name != "count"
                 }
             per_target[where] = entry
         out["targets"][target] = per_target
@@ -647,11 +730,10 @@ def markdown(experiment: InteractionExperiment, summary: Mapping[str, Any]) -> s
     ]
     h3 = len(HORIZONS_S) - 1
     for target, per_target in summary["targets"].items():
-        title = (
-            "official validation files of the training locations"
-            if target == VALIDATION
-            else f"held-out location {target} (every file)"
-        )
+        title = {
+            VALIDATION: "validation split of the training locations",
+            SEEN_TEST: "test split of the training locations (seen roads, later traffic)",
+        }.get(target, _held_out_title(target, experiment.held_out.get(target, (target,))))
         lines += [f"## {title}", ""]
         header = "| location | model | " + " | ".join(f"{n} 3 s" for n in TABLE_SCORES) + " |"
         lines += [header, "|" + "---|" * (len(TABLE_SCORES) + 2)]
@@ -662,13 +744,18 @@ def markdown(experiment: InteractionExperiment, summary: Mapping[str, Any]) -> s
                     value = entry[model].get(name) if model in entry else None
                     cells.append(_cell(value[h3] if value else None, model == "cv"))
                 lines.append(f"| {where} | {model} | " + " | ".join(cells) + " |")
-            if "lane_minus_base" in entry:
-                cells = [
-                    _diff(entry["lane_minus_base"].get(n, [None] * 3)[h3]) for n in TABLE_SCORES
-                ]
-                lines.append(f"| {where} | lane - base | " + " | ".join(cells) + " |")
+            for a, b in experiment.compare:
+                differences = entry[difference_key(a, b)]
+                cells = [_diff(differences.get(n, [None] * 3)[h3]) for n in TABLE_SCORES]
+                lines.append(f"| {where} | {a} - {b} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines) + "\n"
+
+
+def _held_out_title(target: str, locations: Sequence[str]) -> str:
+    if tuple(locations) == (target,):
+        return f"held-out location {target} (every file)"
+    return f"held-out {target}: {', '.join(locations)} (every file)"
 
 
 def _cell(value: Any, plain: bool) -> str:
@@ -696,11 +783,7 @@ def plot(summary: Mapping[str, Any], path: Path) -> Path:
     h3 = len(HORIZONS_S) - 1
     for k, (name, label) in enumerate((("min_fde", "minFDE6 at 3 s [m]"), ("mr", "MR6 at 3 s"))):
         ax = fig.add_subplot(1, 2, k + 1)
-        models = [
-            m
-            for m in next(iter(summary["targets"].values()))[POOLED]
-            if m not in ("lane_minus_base",)
-        ]
+        models = [m for m in next(iter(summary["targets"].values()))[POOLED] if "_minus_" not in m]
         width = 0.8 / len(models)
         for j, model in enumerate(models):
             xs, ys, errs = [], [], []
