@@ -385,9 +385,25 @@ def _interaction(args: argparse.Namespace) -> int:
     return 0
 
 
+def _unseen(args: argparse.Namespace) -> int:
+    from sammp_ext.experiments.unseen import unseen_report
+
+    report = unseen_report(args.files, args.out)
+    print(report.table)
+    print("wrote " + ", ".join(str(p) for p in report.files))
+    return 0
+
+
 def _plot(args: argparse.Namespace) -> int:
     from sammp_ext.plots.run import plot_run_curves, plot_scene
 
+    if args.kind == "roads":  # the generated roads of a simulate folder: no run
+        if args.data is None or args.runs:
+            raise SammpError("plot roads: give --data SIMULATE_FOLDER (no run)")
+        from sammp_ext.plots.roads import road_gallery
+
+        print(f"wrote {road_gallery(args.data, args.out)}")
+        return 0
     if not args.runs:
         raise SammpError(f"plot {args.kind}: give a run folder or --model NAME")
     if args.kind == "curves":
@@ -693,12 +709,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_track)
 
-    p = sub.add_parser("plot", help="figures: attention, density, trajectories, curves")
+    p = sub.add_parser(
+        "plot", help="figures: attention, density, trajectories, curves, roads (a gallery)"
+    )
     _add_lanes_arg(p)
-    p.add_argument("kind", choices=["attention", "density", "trajectories", "curves"])
+    p.add_argument("kind", choices=["attention", "density", "trajectories", "curves", "roads"])
     p.add_argument("runs", nargs="*", type=Path, help="run folder(s); several for curves")
     _add_model_arg(p, many=True)
-    p.add_argument("--data", type=Path, default=None, help="scene cache (not for curves)")
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="scene cache (not for curves); roads: a simulate output folder of generated roads",
+    )
     p.add_argument("--split", choices=["train", "val", "test"], default="test")
     p.add_argument(
         "--scene", type=NON_NEGATIVE_INT, default=0, help="position of the scene in the split"
@@ -755,8 +778,9 @@ def build_parser() -> argparse.ArgumentParser:
     experiments = (
         ("transfer", "simulation-to-real experiment: sim, real, sim + fine-tune, seeds, intervals",
          "configs/results/real_us101.toml", _transfer),
-        ("interaction", "INTERACTION experiment: train on four locations, score the held-out "
-         "ones once", "configs/interaction/experiment.toml", _interaction),
+        ("interaction", "held-out experiment (INTERACTION, generated roads): train on some "
+         "locations, score the held-out ones once", "configs/interaction/experiment.toml",
+         _interaction),
     )  # fmt: skip
     for name, text, example, handler in experiments:
         p = sub.add_parser(name, help=text)
@@ -764,6 +788,13 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--jobs", type=AT_LEAST_ONE, default=2, help="runs trained at a time")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
         p.set_defaults(handler=handler)
+
+    p = sub.add_parser(
+        "unseen", help="seen against unseen roads: the gap of each experiment's models, seeds"
+    )
+    p.add_argument("files", type=Path, nargs="+", help="e.g. configs/roads/unseen_n16_ego.toml")
+    _add_out(p, "write unseen.md, .json, .png here", folder=True, required=True)
+    p.set_defaults(handler=_unseen)
 
     p = sub.add_parser(
         "demo",

@@ -71,5 +71,5 @@ def test_the_command_lines_choices_follow_the_config(command: str, option: str, 
     assert choices(command, option) == literal(key)
 
 
-def test_the_plot_kinds_are_the_scene_figures_and_the_curves() -> None:
-    assert choices("plot", "kind") == {*SCENE_FIGURES, "curves"}
+def test_the_plot_kinds_are_the_scene_figures_the_curves_and_the_roads() -> None:
+    assert choices("plot", "kind") == {*SCENE_FIGURES, "curves", "roads"}

@@ -7,6 +7,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import struct
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -23,9 +24,11 @@ from lanes.sumo_net import (
     sumo_route_centerlines,
     sumo_routes,
 )
+from sammp_ext.cli import main
 from sammp_ext.config import SimulationConfig
 from sammp_ext.data.sources.sumo import read_sumo, run_locations
 from sammp_ext.errors import ConfigError, DataError
+from sammp_ext.plots.roads import road_gallery
 from sammp_ext.simulation.network import NET_FILE, build_network
 from sammp_ext.simulation.roads import (
     RANGES,
@@ -278,3 +281,21 @@ def test_the_on_ramp_joins_from_the_right_into_the_lane_that_drops(tmp_path: Pat
         ]  # fmt: skip
         assert reached == ["accel_0"], (seed, reached)
         assert not net.successors.get("accel_0"), seed  # the acceleration lane ends
+
+
+def test_the_gallery_draws_each_road_of_a_set(simulated: Path, tmp_path: Path) -> None:
+    out = tmp_path / "gallery.png"
+    assert main(["plot", "roads", "--data", str(simulated), "--out", str(out)]) == 0
+    width, height = struct.unpack(">II", out.read_bytes()[16:24])
+    assert (width, height) == (1280, 320)  # 4 roads in one row of 4 panels, 3.2 in each
+    fixed = tmp_path / "fixed"
+    simulate(SimulationConfig(scenario="merge", seconds=5.0, warmup_s=0.0), fixed, progress=False)
+    with pytest.raises(DataError, match="no generated road"):
+        road_gallery(fixed, tmp_path / "none.png")
+
+
+def test_docs_sumo_md_lists_every_drawn_parameter() -> None:
+    text = (Path(__file__).resolve().parents[1] / "docs" / "sumo.md").read_text()
+    for family, ranges in RANGES.items():
+        for name in ranges:
+            assert f"| `{family}` | `{name}` |" in text, (family, name)

@@ -120,3 +120,47 @@ def test_the_roads_experiment_end_to_end(tmp_path: Path, monkeypatch: pytest.Mon
     written = {p: p.stat().st_mtime_ns for p in (result.out / "scores").iterdir()}
     run_interaction(experiment, jobs=1, progress=False)
     assert {p: p.stat().st_mtime_ns for p in (result.out / "scores").iterdir()} == written
+
+
+def _results(out: Path, seen: list[float], unseen: list[float], mnll: tuple[float, float]) -> None:
+    """A results.json as run_interaction writes it, the same values at every horizon."""
+
+    def entry(values: list[float]) -> dict[str, object]:
+        return {"values": values, "mean": sum(values) / 3, "low": 0.0, "high": 0.0, "n": 3}
+
+    def target(fde: list[float], nll: float) -> dict[str, object]:
+        model = {"min_fde": [entry(fde)] * 3, "mnll": [entry([nll, nll + 0.1, nll + 0.2])] * 3}
+        return {POOLED: {"base": model, "lane": model}}
+
+    summary = {"targets": {VALIDATION: {}, SEEN_TEST: target(seen, mnll[0]),
+                           "unseen": target(unseen, mnll[1])}}  # fmt: skip
+    out.mkdir(parents=True)
+    (out / "results.json").write_text(json.dumps(summary))
+
+
+def test_the_unseen_report_takes_each_seeds_gap(tmp_path: Path) -> None:
+    """Gaps per seed against hand-worked values: minFDE 10 % worse for every seed (an
+    interval of width 0), MNLL +0.5 nats; the ego-heading frame's gap minus the world's."""
+    from sammp_ext.cli import main
+
+    ego = _files(tmp_path)
+    world = ego.with_name("world.toml")
+    world.write_text(
+        ego.read_text().replace('lanes = false\n', 'lanes = false\nframe = "world"\n')
+        .replace('lanes = true\n', 'lanes = true\nframe = "world"\n')
+        .replace('out = "out"', 'out = "out-world"')
+    )  # fmt: skip
+    _results(tmp_path / "out", [1.0, 2.0, 4.0], [1.1, 2.2, 4.4], (1.0, 1.5))
+    _results(tmp_path / "out-world", [1.0, 2.0, 4.0], [1.5, 3.0, 6.0], (1.0, 2.5))
+    assert main(["unseen", str(ego), str(world), "--out", str(tmp_path / "report")]) == 0
+    summary = json.loads((tmp_path / "report" / "unseen.json").read_text())
+    gaps = summary["experiments"]["exp"]["variants"]["base"]
+    assert gaps["min_fde"]["gap"][2]["values"] == pytest.approx([0.1, 0.1, 0.1])
+    assert gaps["min_fde"]["gap"][2]["low"] == pytest.approx(0.1)
+    assert gaps["mnll"]["gap"][0]["values"] == pytest.approx([0.5, 0.5, 0.5])
+    assert summary["experiments"]["exp"]["roads"] == len(TRAIN)
+    assert summary["experiments"]["world"]["frame"] == "world"
+    diff = summary["ego_minus_world"][str(len(TRAIN))]["base"]["min_fde"][2]
+    assert diff["diff"] == pytest.approx(0.1 - 0.5)
+    assert (tmp_path / "report" / "unseen.png").stat().st_size > 0
+    assert "+10.0 ± 0.0 %*" in (tmp_path / "report" / "unseen.md").read_text()

@@ -649,7 +649,7 @@ def _interval(values: Sequence[float]) -> dict[str, Any]:
     return {"mean": got.mean, "low": got.low, "high": got.high, "n": got.n, "values": list(values)}
 
 
-def _welch(a: Sequence[float], b: Sequence[float], level: float = 0.95) -> dict[str, float]:
+def welch_interval(a: Sequence[float], b: Sequence[float], level: float = 0.95) -> dict[str, float]:
     """Welch's interval of mean(a) - mean(b) over seeds, and its p value."""
     x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     diff = float(x.mean() - y.mean())
@@ -700,7 +700,7 @@ def summarize(
             for a, b in experiment.compare:
                 entry[difference_key(a, b)] = {
                     name: [
-                        _welch(x["values"], y["values"]) if x and y else None
+                        welch_interval(x["values"], y["values"]) if x and y else None
                         for x, y in zip(entry[a][name], entry[b][name], strict=True)
                     ]
                     for name in entry[a]
