@@ -46,6 +46,7 @@ from shapely.geometry import Polygon
 
 from lanes.centerline import Centerline
 from lanes.errors import LaneFileError
+from lanes.routes import simple_routes
 from lanes.segments import SegmentSet
 
 LINK_TOLERANCE_M = 0.05  # boundary ends this close are one point when ids differ
@@ -709,33 +710,13 @@ def lanelet_routes(lanelet_map: LaneletMap, *, max_routes: int = 4096) -> list[t
     one token per way out, where single lanelets would give a row of short stubs. Depth-first
     in increasing lanelet id; a ``ValueError`` when more than ``max_routes`` are found.
     """
-    successors, predecessors = lanelet_map._successors, lanelet_map._predecessors
-    routes: list[tuple[int, ...]] = []
-    covered: set[int] = set()
-
-    def walk(start: int) -> None:
-        stack: list[tuple[int, ...]] = [(start,)]
-        while stack:
-            ids = stack.pop()
-            nxt = [b for b in successors[ids[-1]] if b not in ids]
-            if not nxt:
-                routes.append(ids)
-                covered.update(ids)
-                if len(routes) > max_routes:
-                    raise ValueError(
-                        f"{lanelet_map.path}: more than {max_routes} routes through the map; "
-                        "raise max_routes or use single lanelets as lane tokens"
-                    )
-                continue
-            stack.extend((*ids, b) for b in reversed(nxt))
-
-    for lanelet_id in lanelet_map.lanelets:
-        if not predecessors[lanelet_id]:
-            walk(lanelet_id)
-    for lanelet_id in lanelet_map.lanelets:
-        if lanelet_id not in covered:
-            walk(lanelet_id)
-    return routes
+    return simple_routes(
+        list(lanelet_map.lanelets),
+        lanelet_map._successors,
+        max_routes=max_routes,
+        too_many=f"{lanelet_map.path}: more than {max_routes} routes through the map; "
+        "raise max_routes or use single lanelets as lane tokens",
+    )
 
 
 def route_centerlines(lanelet_map: LaneletMap, *, max_routes: int = 4096) -> list[Centerline]:

@@ -30,6 +30,7 @@ import shapely
 
 from lanes.centerline import Centerline
 from lanes.errors import LaneFileError
+from lanes.routes import simple_routes
 
 LANE_ID_PARAM = "sammp_lane_id"
 
@@ -234,39 +235,17 @@ def _join(net: SumoNet, chain: Iterable[str]) -> Centerline | None:
 
 
 def sumo_routes(net: SumoNet, *, max_routes: int = 4096) -> list[tuple[str, ...]]:
-    """Every route through the network: the simple paths along ``successors`` (internal
-    lanes included) from each lane no lane leads into (an entry) to a lane that leads nowhere
-    (an exit), or to where every successor is already on the path (a ring is gone round at
-    most once). Lanes on no such route (a ring without an entry) start routes of their own,
-    so every lane lies on a route. Depth-first, successors in their order in the file;
-    ``ValueError`` past ``max_routes``. The same definition as the lanelet2 maps' routes."""
-    has_pred = {s for succ in net.successors.values() for s in succ}
-    routes: list[tuple[str, ...]] = []
-    covered: set[str] = set()
-
-    def walk(start: str) -> None:
-        stack: list[tuple[str, ...]] = [(start,)]
-        while stack:
-            path = stack.pop()
-            nxt = [s for s in net.successors.get(path[-1], ()) if s not in path]
-            if not nxt:
-                routes.append(path)
-                covered.update(path)
-                if len(routes) > max_routes:
-                    raise ValueError(
-                        f"{net.path}: more than {max_routes} routes through the network; "
-                        "raise max_routes"
-                    )
-                continue
-            stack.extend((*path, s) for s in reversed(nxt))
-
-    for lane in sorted(net.lanes):
-        if lane not in has_pred:
-            walk(lane)
-    for lane in sorted(net.lanes):
-        if lane not in covered:
-            walk(lane)
-    return routes
+    """Every route through the network (``lanes.routes.simple_routes``: entry lane to exit
+    lane along ``successors``, internal lanes included, a ring gone round at most once),
+    depth-first from the entries in sorted lane id, successors in their order in the file;
+    ``ValueError`` past ``max_routes``. The lanelet2 maps' routes have the same definition."""
+    return simple_routes(
+        sorted(net.lanes),
+        net.successors,
+        max_routes=max_routes,
+        too_many=f"{net.path}: more than {max_routes} routes through the network; "
+        "raise max_routes",
+    )
 
 
 def sumo_route_centerlines(net: SumoNet, *, max_routes: int = 4096) -> list[Centerline]:
