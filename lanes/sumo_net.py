@@ -243,8 +243,7 @@ def sumo_routes(net: SumoNet, *, max_routes: int = 4096) -> list[tuple[str, ...]
         sorted(net.lanes),
         net.successors,
         max_routes=max_routes,
-        too_many=f"{net.path}: more than {max_routes} routes through the network; "
-        "raise max_routes",
+        too_many=f"{net.path}: more than {max_routes} routes through the network; raise max_routes",
     )
 
 
