@@ -42,6 +42,7 @@ FixedScenario = Literal["ngsim-like", "merge", "curve", "us101"]  # simulation/s
 RoadFamily = Literal["roundabout", "intersection", "winding-road", "ramp-merge"]  # roads.py
 # the fixed roads, the generated families, and "roads": the families in turn by road seed
 ScenarioName = Literal[FixedScenario, RoadFamily, "roads"]
+GENERATED_SCENARIOS: tuple[ScenarioName, ...] = (*typing.get_args(RoadFamily), "roads")
 
 Frame = Literal["world", "ego_heading"]  # model.frame (sammp_ext.models.frame)
 
@@ -306,7 +307,7 @@ _ROAD_DEFAULTS: dict[str, Any] = {
     "demand_veh_h_lane": 300.0,
     "ramp_demand_veh_h": 500.0,
 }
-SCENARIO_DEFAULTS.update({name: _ROAD_DEFAULTS for name in (*typing.get_args(RoadFamily), "roads")})
+SCENARIO_DEFAULTS.update({name: _ROAD_DEFAULTS for name in GENERATED_SCENARIOS})
 _C = TypeVar("_C")
 
 

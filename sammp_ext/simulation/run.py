@@ -13,11 +13,10 @@ from __future__ import annotations
 import os
 import re
 import subprocess
-import typing
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from sammp_ext.config import RoadFamily, SimulationConfig
+from sammp_ext.config import GENERATED_SCENARIOS, SimulationConfig
 from sammp_ext.data.sources.sumo_format import FCD_FILE
 from sammp_ext.io import atomic_path
 from sammp_ext.progress import progress_bar
@@ -29,7 +28,6 @@ STEP_S = 0.1
 # junction for 15 s is ignored by its foes, and a driver waiting at a yield line takes gaps
 # that grow smaller after 30 s of waiting (SUMO's impatience), as a queue of real drivers does.
 GENERATED_ROAD_OPTIONS = ["--ignore-junction-blocker", "15", "--time-to-impatience", "30"]
-GENERATED_SCENARIOS = (*typing.get_args(RoadFamily), "roads")
 LOG_FILE = "sumo.log"
 STATISTICS_FILE = "statistics.xml"
 _STEP = re.compile(rb"Step #(\d+(?:\.\d+)?)")

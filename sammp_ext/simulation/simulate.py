@@ -20,7 +20,7 @@ from typing import Any, cast
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from sammp_ext.config import SimulationConfig
+from sammp_ext.config import GENERATED_SCENARIOS, SimulationConfig
 from sammp_ext.data.sources.noise import NOISE_CORRELATION_S
 from sammp_ext.data.sources.sumo_format import FCD_FILE, INFO_FILE, INFO_FORMAT, SET_FORMAT
 from sammp_ext.errors import ConfigError
@@ -29,7 +29,7 @@ from sammp_ext.progress import progress_bar
 from sammp_ext.simulation.binaries import sumo_version
 from sammp_ext.simulation.demand import ROUTES_FILE, VEHICLE_TYPES, write_routes
 from sammp_ext.simulation.network import NET_FILE, build_network
-from sammp_ext.simulation.roads import LANE_WIDTH_M, ROAD_FAMILIES, Road, generate_road
+from sammp_ext.simulation.roads import LANE_WIDTH_M, Road, generate_road
 from sammp_ext.simulation.run import (
     STEP_S,
     read_statistics,
@@ -128,16 +128,16 @@ def level_runs(config: SimulationConfig) -> list[tuple[str, SimulationConfig]]:
 def check_config(config: SimulationConfig) -> Scenario | Road:
     """The config's road (a fixed scenario or the generated road of ``road_seed``);
     ConfigError for values SUMO would refuse or silently misread."""
-    generated = config.scenario in (*ROAD_FAMILIES, "roads")
+    generated = config.scenario in GENERATED_SCENARIOS
     if config.scenario not in SCENARIOS and not generated:
-        names = [*SCENARIOS, *ROAD_FAMILIES, "roads"]
+        names = [*SCENARIOS, *GENERATED_SCENARIOS]
         raise ConfigError(
             f"simulation.scenario: expected one of {', '.join(names)}, got {config.scenario!r}"
         )
     if not generated and (config.road_seeds or config.road_seed):
         raise ConfigError(
             f"simulation.road_seed / road_seeds: scenario {config.scenario!r} is a fixed road; "
-            f"expected them for a generated one ({', '.join([*ROAD_FAMILIES, 'roads'])})"
+            f"expected them for a generated one ({', '.join(GENERATED_SCENARIOS)})"
         )
     if len(set(config.road_seeds)) < len(config.road_seeds):
         raise ConfigError(
