@@ -80,6 +80,16 @@ def test_held_out_groups_compare_pairs_and_the_seed_in_overrides(tmp_path: Path)
     path.write_text(text.replace("trajectories", 'compare = [["tuned", "nope"]]\ntrajectories'))
     with pytest.raises(ConfigError, match="compare: expected pairs"):
         load_interaction(path)
+    path.write_text(text + '[as_trained]\nlane = "elsewhere/lane-s{seed}"\n')
+    with pytest.raises(ConfigError, match="as_trained: expected a table"):
+        load_interaction(path)  # a name of a variant
+    path.write_text(text + '[as_trained]\nother = "elsewhere/lane-s0"\n')
+    with pytest.raises(ConfigError, match="as_trained: expected a table"):
+        load_interaction(path)  # no {seed}
+    path.write_text(text + '[as_trained]\nother = "elsewhere/lane-s{seed}"\n')
+    other = load_interaction(path)
+    assert other.run_dir("other", 1) == tmp_path / "elsewhere" / "lane-s1"
+    assert other.run_dir("lane", 1) == other.out / "runs" / "lane-s1"
     path.write_text(text.replace('{ name = "unseen", locations', '{ title = "x", locations'))
     with pytest.raises(ConfigError, match="held_out: expected location names or tables"):
         load_interaction(path)
@@ -101,7 +111,11 @@ def test_a_split_by_id_scores_the_seen_roads_test_split_too(tmp_path: Path) -> N
 @pytest.mark.slow
 def test_the_roads_experiment_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    experiment = load_interaction(_files(tmp_path))
+    # the lane runs again, as a model trained elsewhere: scored as they are, equal to lane's
+    experiment = load_interaction(
+        _files(tmp_path, '[as_trained]\nlane-again = "out/runs/lane-s{seed}"\n')
+    )
+    assert experiment.models == ("base", "lane", "lane-again")
     result = run_interaction(experiment, jobs=1, progress=False)
     summary = json.loads((result.out / "results.json").read_text())
     assert set(summary["targets"]) == {VALIDATION, SEEN_TEST, "unseen"}
@@ -110,6 +124,8 @@ def test_the_roads_experiment_end_to_end(tmp_path: Path, monkeypatch: pytest.Mon
     assert set(summary["targets"][SEEN_TEST]) == {POOLED, *TRAIN}
     entry = unseen[POOLED]
     assert entry["lane"]["min_fde"][2]["n"] == 3 and "lane_minus_base" in entry
+    assert entry["lane-again"]["mnll"] == entry["lane"]["mnll"]
+    assert not (result.out / "runs" / "lane-again-s0").exists()  # scored, never trained
     # the drivable area of the networks: every ground-truth position on it, nearly
     assert all(v is not None and v < 0.02 for v in entry["cv"]["truth_off_road"])
     areas = drivable_areas(training_config(experiment), [*TRAIN, *UNSEEN, "nowhere"])

@@ -32,6 +32,7 @@ draws per component), beside the ground truth's own share.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -107,10 +108,23 @@ class InteractionExperiment:
     trajectories: bool
     max_scenes: int
     compare: tuple[tuple[str, str], ...] = ()  # (a, b): a - b over seeds (Welch)
+    # models trained elsewhere, scored as they are: name -> run folder ("{seed}" the seed)
+    as_trained: dict[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def held_out_locations(self) -> tuple[str, ...]:
         return tuple(loc for group in self.held_out.values() for loc in group)
+
+    @property
+    def models(self) -> tuple[str, ...]:
+        """The variants trained here, then the models scored as they were trained."""
+        return (*self.variants, *self.as_trained)
+
+    def run_dir(self, model: str, seed: int) -> Path:
+        """The run folder of ``model`` at ``seed``: under ``out/runs``, or as_trained's."""
+        if model in self.as_trained:
+            return self.path.resolve().parents[2] / self.as_trained[model].format(seed=seed)
+        return self.out / "runs" / f"{model}-s{seed}"
 
 
 def load_interaction(path: str | Path) -> InteractionExperiment:
@@ -121,12 +135,15 @@ def load_interaction(path: str | Path) -> InteractionExperiment:
     ``trajectories``, ``compare``: pairs ``[a, b]`` of variants compared as a - b over seeds,
     by default lane - base where both exist); a ConfigError names the file and the key.
     ``held_out`` lists locations, each scored alone, or groups ``{name = "unseen",
-    locations = [...]}`` scored as one target (one cache) with a row per location."""
+    locations = [...]}`` scored as one target (one cache) with a row per location.
+    ``[as_trained]``: models trained elsewhere (``NAME = "results/x/runs/lane-s{seed}"``,
+    run folders relative to the repository root), scored as they are beside the variants
+    (a model trained on other data, zero-shot)."""
     path = Path(path)
     raw = read_toml(path, "the experiment file")
     known = {
         "description", "config", "held_out", "seeds", "variants", "out", "trajectories",
-        "max_scenes", "compare",
+        "max_scenes", "compare", "as_trained",
     }  # fmt: skip
     unknown = sorted(set(raw) - known)
     if unknown:
@@ -173,14 +190,25 @@ def load_interaction(path: str | Path) -> InteractionExperiment:
                 f'{path}: held_out: expected location names or tables {{name = "...", '
                 f"locations = [...]}}, got {item!r}"
             )
+    as_trained = raw.get("as_trained", {})
+    if not (
+        isinstance(as_trained, dict)
+        and all(isinstance(v, str) and "{seed}" in v for v in as_trained.values())
+        and not set(as_trained) & set(resolved)
+    ):
+        raise ConfigError(
+            f'{path}: as_trained: expected a table NAME = "run folder with {{seed}}", no '
+            f"name a variant's, got {as_trained!r}"
+        )
+    models = {*resolved, *as_trained}
     compare = raw.get("compare")
     if compare is None:
         compare = [["lane", "base"]] if {"lane", "base"} <= set(resolved) else []
     if not isinstance(compare, list) or not all(
-        isinstance(pair, list) and len(pair) == 2 and set(pair) <= set(resolved) for pair in compare
+        isinstance(pair, list) and len(pair) == 2 and set(pair) <= models for pair in compare
     ):
         raise ConfigError(
-            f"{path}: compare: expected pairs [a, b] of variants ({', '.join(resolved)}), "
+            f"{path}: compare: expected pairs [a, b] of models ({', '.join(sorted(models))}), "
             f"got {compare!r}"
         )
     return InteractionExperiment(
@@ -189,6 +217,7 @@ def load_interaction(path: str | Path) -> InteractionExperiment:
         config=config,
         held_out=groups,
         compare=tuple((str(a), str(b)) for a, b in compare),
+        as_trained={str(k): str(v) for k, v in as_trained.items()},
         seeds=tuple(seeds),
         variants=resolved,
         out=out,
@@ -488,12 +517,16 @@ def run_interaction(
     targets.update({name: (c, every_split) for name, c in held.items()})
     scores_dir = experiment.out / "scores"
     scores: dict[str, dict[str, Any]] = {}
-    for _, _, run_dir in jobs_list:
-        scores[run_dir.name] = scores_once(
-            scores_dir / f"{run_dir.name}.json",
-            targets,
-            partial(_score_run, run_dir, areas=areas, experiment=experiment, progress=progress),
-        )
+    for model in experiment.models:
+        for seed in experiment.seeds:
+            run_dir, name = experiment.run_dir(model, seed), f"{model}-s{seed}"
+            if not run_dir.is_dir():
+                raise ConfigError(f"{experiment.path}: {model}: no run folder {run_dir}")
+            scores[name] = scores_once(
+                scores_dir / f"{name}.json",
+                targets,
+                partial(_score_run, run_dir, areas=areas, experiment=experiment, progress=progress),
+            )
     scores["cv"] = scores_once(
         scores_dir / "cv.json",
         targets,
@@ -685,7 +718,7 @@ def summarize(
         per_target: dict[str, Any] = {}
         for where in scores["cv"][target]:
             entry: dict[str, Any] = {"cv": scores["cv"][target][where]}
-            for variant in experiment.variants:
+            for variant in experiment.models:
                 runs = [scores[f"{variant}-s{s}"][target][where] for s in experiment.seeds]
                 entry[variant] = {
                     name: [
@@ -738,7 +771,7 @@ def markdown(experiment: InteractionExperiment, summary: Mapping[str, Any]) -> s
         header = "| location | model | " + " | ".join(f"{n} 3 s" for n in TABLE_SCORES) + " |"
         lines += [header, "|" + "---|" * (len(TABLE_SCORES) + 2)]
         for where, entry in sorted(per_target.items(), key=lambda kv: kv[0] != POOLED):
-            for model in [*experiment.variants, "cv"]:
+            for model in [*experiment.models, "cv"]:
                 cells = []
                 for name in TABLE_SCORES:
                     value = entry[model].get(name) if model in entry else None
