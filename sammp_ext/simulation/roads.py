@@ -49,7 +49,8 @@ from sammp_ext.config import RoadFamily, SimulationConfig
 
 LANE_WIDTH_M = 3.5
 URBAN_SPEED_M_S = 13.89  # 50 km/h
-LATERAL_ACCEL_M_S2 = 2.0  # a bend's speed limit: sqrt(LATERAL_ACCEL * radius)
+LATERAL_ACCEL_M_S2 = 2.0  # a bend's speed limit: sqrt(LATERAL_ACCEL * radius) ...
+MAX_BEND_SPEED_M_S = 25.0  # ... at most this
 MINOR_DEMAND = 0.5  # a priority intersection's minor arms: this share of the main arms'
 PRIORITY_DEMAND = 0.6  # a priority intersection's demand: this share of a controlled one's
 _POINT_STEP_M = 2.0  # arc points this far apart
@@ -340,10 +341,14 @@ def winding_road(rng: np.random.Generator) -> Road:
     del p["bend_radius_m"], p["bend_deg"], p["straight_m"]  # drawn per bend below
     line, ends, radii = _bends(p, rng)
     turn = float(rng.uniform(0, 2 * math.pi))
-    cut = ends[len(ends) // 2 - 1] if len(ends) > 1 else len(line) // 2  # one junction
+    # two edges, joined at the end of the middle bend (3 bends at least: both get one)
+    half = len(ends) // 2
+    cut = ends[half - 1]
     pieces = (line[: cut + 1], line[cut:])
-    speed_first = min(25.0, math.sqrt(LATERAL_ACCEL_M_S2 * min(radii[: len(ends) // 2] or radii)))
-    speed_second = min(25.0, math.sqrt(LATERAL_ACCEL_M_S2 * min(radii[len(ends) // 2 :] or radii)))
+    speed_first, speed_second = (
+        min(MAX_BEND_SPEED_M_S, math.sqrt(LATERAL_ACCEL_M_S2 * min(part)))
+        for part in (radii[:half], radii[half:])
+    )
     nodes = {
         "A": (*_turn(line[:1], turn)[0], "dead_end"),
         "M": (*_turn(line[cut : cut + 1], turn)[0], "priority"),
