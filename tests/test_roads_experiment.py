@@ -138,19 +138,39 @@ def test_the_roads_experiment_end_to_end(tmp_path: Path, monkeypatch: pytest.Mon
     assert {p: p.stat().st_mtime_ns for p in (result.out / "scores").iterdir()} == written
 
 
-def _results(out: Path, seen: list[float], unseen: list[float], mnll: tuple[float, float]) -> None:
-    """A results.json as run_interaction writes it, the same values at every horizon."""
+def _entry(values: list[float]) -> dict[str, object]:
+    return {"values": values, "mean": sum(values) / 3, "low": 0.0, "high": 0.0, "n": 3}
 
-    def entry(values: list[float]) -> dict[str, object]:
-        return {"values": values, "mean": sum(values) / 3, "low": 0.0, "high": 0.0, "n": 3}
 
-    def target(fde: list[float], nll: float) -> dict[str, object]:
-        model = {"min_fde": [entry(fde)] * 3, "mnll": [entry([nll, nll + 0.1, nll + 0.2])] * 3}
-        return {POOLED: {"base": model, "lane": model}}
+def _location(fde: list[float], nll: float, count: float, cv: float) -> dict[str, object]:
+    """One location's row as results.json holds it: the same values at every horizon."""
+    model = {
+        "min_fde": [_entry(fde)] * 3,
+        "mnll": [_entry([nll, nll + 0.1, nll + 0.2])] * 3,
+        "count": [_entry([count] * 3)] * 3,
+    }
+    baseline = {"min_fde": [cv] * 3, "mnll": [nll + 1.0] * 3, "count": [count] * 3}
+    return {"base": model, "lane": model, "cv": baseline}
 
-    summary = {"targets": {VALIDATION: {}, SEEN_TEST: target(seen, mnll[0]),
-                           "unseen": target(unseen, mnll[1])}}  # fmt: skip
+
+def _results(out: Path, world: bool) -> None:
+    """A results.json as run_interaction writes it: seen roads roundabout-0 (100 egos),
+    roundabout-4 (300) and intersection-1; unseen roundabout-1000 and intersection-1001;
+    pooled rows minFDE 10 % (ego) or 50 % (world) worse unseen, MNLL +0.5 or +1.5 nats."""
+    worse = 1.5 if world else 1.1
+    seen = {
+        POOLED: _location([1.0, 2.0, 4.0], 1.0, 500, 3.0),
+        "roundabout-0": _location([1.0, 2.0, 4.0], 1.0, 100, 3.0),
+        "roundabout-4": _location([3.0, 3.0, 3.0], 1.0, 300, 3.0),
+        "intersection-1": _location([2.0, 2.0, 2.0], 1.0, 100, 3.0),
+    }
+    unseen = {
+        POOLED: _location([worse, 2 * worse, 4 * worse], 1.0 + (worse - 1) * 5, 500, 3.3),
+        "roundabout-1000": _location([1.5, 3.0, 6.0], 1.0, 200, 3.3),
+        "intersection-1001": _location([2.0, 2.0, 2.0], 1.0, 300, 3.3),
+    }
     out.mkdir(parents=True)
+    summary = {"targets": {VALIDATION: {}, SEEN_TEST: seen, "unseen": unseen}}
     (out / "results.json").write_text(json.dumps(summary))
 
 
@@ -166,17 +186,26 @@ def test_the_unseen_report_takes_each_seeds_gap(tmp_path: Path) -> None:
         .replace('lanes = true\n', 'lanes = true\nframe = "world"\n')
         .replace('out = "out"', 'out = "out-world"')
     )  # fmt: skip
-    _results(tmp_path / "out", [1.0, 2.0, 4.0], [1.1, 2.2, 4.4], (1.0, 1.5))
-    _results(tmp_path / "out-world", [1.0, 2.0, 4.0], [1.5, 3.0, 6.0], (1.0, 2.5))
+    _results(tmp_path / "out", world=False)
+    _results(tmp_path / "out-world", world=True)
     assert main(["unseen", str(ego), str(world), "--out", str(tmp_path / "report")]) == 0
     summary = json.loads((tmp_path / "report" / "unseen.json").read_text())
-    gaps = summary["experiments"]["exp"]["variants"]["base"]
+    gaps = summary["experiments"]["exp"]["models"]["base"]
     assert gaps["min_fde"]["gap"][2]["values"] == pytest.approx([0.1, 0.1, 0.1])
     assert gaps["min_fde"]["gap"][2]["low"] == pytest.approx(0.1)
     assert gaps["mnll"]["gap"][0]["values"] == pytest.approx([0.5, 0.5, 0.5])
+    cv = summary["experiments"]["exp"]["models"]["cv"]["min_fde"]["gap"][0]
+    assert cv["values"] == pytest.approx([0.1])  # 3.3 / 3.0 - 1, one value
+    # a family's roads pooled by their egos: seen roundabouts (100 [1, 2, 4] + 300 [3, 3, 3])
+    # / 400 = [2.5, 2.75, 3.25], unseen [1.5, 3, 6]
+    family = summary["experiments"]["exp"]["families"]["roundabout"]["base"]["min_fde"][0]
+    assert family["values"] == pytest.approx([1.5 / 2.5 - 1, 3 / 2.75 - 1, 6 / 3.25 - 1])
+    same = summary["experiments"]["exp"]["families"]["intersection"]["lane"]["min_fde"][0]
+    assert same["values"] == pytest.approx([0.0, 0.0, 0.0])
     assert summary["experiments"]["exp"]["roads"] == len(TRAIN)
     assert summary["experiments"]["world"]["frame"] == "world"
     diff = summary["ego_minus_world"][str(len(TRAIN))]["base"]["min_fde"][2]
     assert diff["diff"] == pytest.approx(0.1 - 0.5)
+    assert "cv" not in summary["ego_minus_world"][str(len(TRAIN))]
     assert (tmp_path / "report" / "unseen.png").stat().st_size > 0
     assert "+10.0 ± 0.0 %*" in (tmp_path / "report" / "unseen.md").read_text()

@@ -41,6 +41,7 @@ from sammp_ext.io import atomic_write_text
 from sammp_ext.metrics.intervals import seed_interval
 
 SCORES = {"min_fde": "relative", "mnll": "difference"}  # score -> how its gap is taken
+BASELINE = "cv"  # the CV Kalman row: what the roads' own difficulty adds to a model's gap
 
 
 @dataclass(frozen=True)
@@ -80,27 +81,80 @@ def _load(path: Path) -> Experiment:
     )
 
 
-def _values(entry: dict[str, Any], variant: str, score: str) -> np.ndarray:
-    """(H, seeds) per-seed values of a variant's score."""
-    return np.array([h["values"] for h in entry[variant][score]], dtype=np.float64)
+def _values(entry: dict[str, Any], model: str, score: str) -> np.ndarray:
+    """(H, seeds) per-seed values of a model's score at one location (CV: one "seed")."""
+    value = entry[model][score]
+    if model == BASELINE:
+        return np.asarray(value, dtype=np.float64)[:, None]
+    return np.array([h["values"] for h in value], dtype=np.float64)
 
 
-def gaps(experiment: Experiment) -> dict[str, dict[str, Any]]:
-    """variant -> score -> {seen, unseen, gap}: each a list over horizons of
-    {mean, low, high, values}, the gap per seed as ``SCORES`` says."""
-    seen = experiment.summary["targets"][SEEN_TEST][POOLED]
-    unseen = experiment.summary["targets"][experiment.unseen][POOLED]
-    out: dict[str, dict[str, Any]] = {}
-    for variant in experiment.variants:
-        out[variant] = {}
+def _counts(entry: dict[str, Any], model: str) -> np.ndarray:
+    """(H,) egos scored at one location."""
+    count = entry[model]["count"]
+    if model == BASELINE:
+        return np.asarray(count, dtype=np.float64)
+    return np.array([h["mean"] for h in count], dtype=np.float64)
+
+
+def family_of(road: str) -> str:
+    """The family of a generated road's name ``<family>-<seed>``."""
+    return road.rsplit("-", 1)[0]
+
+
+def _pooled(target: dict[str, Any], model: str, score: str, family: str | None) -> np.ndarray:
+    """(H, seeds) values over the whole target, or over its roads of one family (each
+    road weighted by its egos scored, as the pooled row weighs them)."""
+    if family is None:
+        return _values(target[POOLED], model, score)
+    roads = [e for where, e in target.items() if where != POOLED and family_of(where) == family]
+    counts = np.stack([_counts(e, model) for e in roads])[:, :, None]  # (R, H, 1)
+    values = np.stack([_values(e, model, score) for e in roads])  # (R, H, seeds)
+    return np.asarray((values * counts).sum(0) / counts.sum(0))
+
+
+def _gap(seen: np.ndarray, unseen: np.ndarray, kind: str) -> np.ndarray:
+    gap: np.ndarray = unseen / seen - 1 if kind == "relative" else unseen - seen
+    return gap
+
+
+def gaps(experiment: Experiment) -> tuple[dict[str, Any], dict[str, Any]]:
+    """model (each variant, and CV) -> score -> {seen, unseen, gap}: each a list over
+    horizons of {mean, low, high, values}, the gap per seed as ``SCORES`` says; and
+    family -> model -> score -> the gap over that family's roads alone."""
+    seen = experiment.summary["targets"][SEEN_TEST]
+    unseen = experiment.summary["targets"][experiment.unseen]
+    models = (*experiment.variants, BASELINE)
+    out: dict[str, Any] = {}
+    for model in models:
+        out[model] = {}
         for score, kind in SCORES.items():
-            a, b = _values(seen, variant, score), _values(unseen, variant, score)
-            gap = b / a - 1 if kind == "relative" else b - a
-            out[variant][score] = {
+            a, b = _pooled(seen, model, score, None), _pooled(unseen, model, score, None)
+            out[model][score] = {
                 name: [_interval(row) for row in values]
-                for name, values in (("seen", a), ("unseen", b), ("gap", gap))
+                for name, values in (("seen", a), ("unseen", b), ("gap", _gap(a, b, kind)))
             }
-    return out
+    families = sorted(
+        {family_of(w) for w in unseen if w != POOLED} & {family_of(w) for w in seen if w != POOLED}
+    )
+    by_family = {
+        family: {
+            model: {
+                score: [
+                    _interval(row)
+                    for row in _gap(
+                        _pooled(seen, model, score, family),
+                        _pooled(unseen, model, score, family),
+                        kind,
+                    )
+                ]
+                for score, kind in SCORES.items()
+            }
+            for model in models
+        }
+        for family in families
+    }
+    return out, by_family
 
 
 def _interval(values: np.ndarray) -> dict[str, Any]:
@@ -118,9 +172,10 @@ class UnseenReport:
 def unseen_report(paths: Sequence[str | Path], out: str | Path) -> UnseenReport:
     """The seen-against-unseen report of the experiment files ``paths`` into ``out``."""
     experiments = [_load(Path(p)) for p in paths]
-    found: dict[str, dict[str, Any]] = {
-        e.name: {"roads": e.roads, "frame": e.frame, "variants": gaps(e)} for e in experiments
-    }
+    found: dict[str, dict[str, Any]] = {}
+    for e in experiments:
+        models, families = gaps(e)
+        found[e.name] = {"roads": e.roads, "frame": e.frame, "models": models, "families": families}
     frames: dict[str, Any] = {}
     for n in sorted({e.roads for e in experiments}):
         by_frame = {e.frame: found[e.name] for e in experiments if e.roads == n}
@@ -134,12 +189,13 @@ def unseen_report(paths: Sequence[str | Path], out: str | Path) -> UnseenReport:
                     for score in SCORES
                     for ego, world in [
                         (
-                            by_frame["ego_heading"]["variants"][variant][score],
-                            by_frame["world"]["variants"][variant][score],
+                            by_frame["ego_heading"]["models"][variant][score],
+                            by_frame["world"]["models"][variant][score],
                         )
                     ]
                 }
-                for variant in by_frame["world"]["variants"]
+                for variant in by_frame["world"]["models"]
+                if variant != BASELINE
             }
     summary = {"horizons_s": list(HORIZONS_S), "experiments": found, "ego_minus_world": frames}
     table = markdown(summary)
@@ -161,8 +217,8 @@ def _cell(value: dict[str, Any], percent: bool = False) -> str:
     scale, unit = (100.0, " %") if percent else (1.0, "")
     half = (value["high"] - value["low"]) / 2 * scale
     mean = value["mean"] * scale
-    if not math.isfinite(half):
-        return f"{mean:.2f}{unit}"
+    if not math.isfinite(half):  # one value (CV): no interval
+        return f"{mean:+.1f}{unit}" if percent else f"{mean:.3f}"
     star = "*" if value["low"] > 0 or value["high"] < 0 else ""
     return f"{mean:+.1f} ± {half:.1f}{unit}{star}" if percent else f"{mean:.3f} ± {half:.3f}"
 
@@ -184,16 +240,35 @@ def markdown(summary: dict[str, Any]) -> str:
         head = " | ".join(f"seen {h:g} s | unseen {h:g} s | gap {h:g} s" for h in horizons)
         lines += [f"| N | frame | model | {head} |", "|" + "---|" * (3 + 3 * len(horizons))]
         for e in summary["experiments"].values():
-            for variant, scores in e["variants"].items():
+            for variant, scores in e["models"].items():
                 cells = []
                 for h in range(len(horizons)):
                     s = scores[score]
                     cells += [_cell(s["seen"][h]), _cell(s["unseen"][h])]
-                    cells.append(_cell(s["gap"][h], percent) if percent else _gap(s["gap"][h]))
+                    cells.append(_cell(s["gap"][h], percent) if percent else _nats(s["gap"][h]))
                 lines.append(
                     f"| {e['roads']} | {e['frame']} | {variant} | " + " | ".join(cells) + " |"
                 )
         lines.append("")
+    last = len(horizons) - 1
+    lines += [
+        f"## The gap per family at {horizons[last]:g} s",
+        "",
+        "Each family's roads alone (the seen roads of a family against its unseen ones); "
+        "CV's gap is what the roads' own difficulty adds, learnt nothing.",
+        "",
+        "| N | frame | family | model | minFDE6 gap | MNLL gap |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in summary["experiments"].values():
+        for family, models in e["families"].items():
+            for model, scores in models.items():
+                fde, nll = scores["min_fde"][last], scores["mnll"][last]
+                lines.append(
+                    f"| {e['roads']} | {e['frame']} | {family} | {model} | "
+                    f"{_cell(fde, True)} | {_nats(nll)} |"
+                )
+    lines.append("")
     if summary["ego_minus_world"]:
         lines += [
             "## The gap in the ego-heading frame minus the gap in the world frame",
@@ -220,8 +295,10 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _gap(value: dict[str, Any]) -> str:
+def _nats(value: dict[str, Any]) -> str:
     half = (value["high"] - value["low"]) / 2
+    if not math.isfinite(half):
+        return f"{value['mean']:+.3f}"
     star = "*" if value["low"] > 0 or value["high"] < 0 else ""
     return f"{value['mean']:+.3f} ± {half:.3f}{star}"
 
@@ -233,17 +310,18 @@ def plot(summary: dict[str, Any], path: Path) -> Path:
     ax = fig.add_subplot(1, 1, 1)
     series: dict[tuple[str, str], list[tuple[int, dict[str, Any]]]] = {}
     for e in summary["experiments"].values():
-        for variant, scores in e["variants"].items():
-            series.setdefault((variant, e["frame"]), []).append(
-                (e["roads"], scores["min_fde"]["gap"][-1])
-            )
+        for model, scores in e["models"].items():
+            frame = "" if model == BASELINE else e["frame"]  # CV has no frame
+            points = series.setdefault((model, frame), [])
+            if all(n != e["roads"] for n, _ in points):
+                points.append((e["roads"], scores["min_fde"]["gap"][-1]))
     for k, ((variant, frame), points) in enumerate(sorted(series.items())):
         points.sort(key=lambda p: p[0])
         xs = np.array([p[0] for p in points], dtype=np.float64) * (1 + 0.04 * (k - 1.5))
         ys = np.array([100 * p[1]["mean"] for p in points])
         err = np.array([100 * (p[1]["high"] - p[1]["low"]) / 2 for p in points])
-        ax.errorbar(xs, ys, yerr=np.nan_to_num(err), marker="o", capsize=3,
-                    label=f"{variant}, {frame.replace('_', '-')}")  # fmt: skip
+        label = f"{variant}, {frame.replace('_', '-')}" if frame else variant
+        ax.errorbar(xs, ys, yerr=np.nan_to_num(err), marker="o", capsize=3, label=label)
     ax.axhline(10.0, color="0.6", linestyle="--", linewidth=1, label="goal: within 10 %")
     ax.axhline(0.0, color="0.3", linewidth=0.8)
     ax.set_xscale("log", base=2)
