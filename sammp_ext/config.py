@@ -357,7 +357,7 @@ class SimulationConfig(_Checked):
     speed_factor_mean: float = key(
         1.0, range=POSITIVE
     )  # mean desired speed as a share of the speed limit
-    car_follow_model: Literal["Krauss", "IDM"] = "Krauss"  # SUMO car-following model
+    car_follow_model: Literal["Krauss", "IDM", "EIDM"] = "Krauss"  # SUMO car-following model
     sigma: float = key(
         0.5, range=between(0, 1)
     )  # driver imperfection in [0, 1] (Krauss: random braking; IDM: noise)
@@ -390,6 +390,15 @@ class SimulationConfig(_Checked):
     position_noise_m: float = key(
         0.0, range=NON_NEGATIVE
     )  # std of NGSIM-like position noise added to x and y [m]
+    action_step_s: float = key(
+        0.0, range=NON_NEGATIVE, added=True
+    )  # drivers decide every this many seconds (SUMO actionStepLength; 0 = every 0.1 s step)
+    lateral_resolution_m: float = key(
+        0.0, range=NON_NEGATIVE, added=True
+    )  # > 0: SUMO's sublane model (SL2015, --lateral-resolution): vehicles move within lanes
+    lc_sigma: float = key(
+        0.0, range=NON_NEGATIVE, added=True
+    )  # sublane model: lateral driving imperfection (SL2015 lcSigma) [m]
     road_seed: int = key(
         0, range=NON_NEGATIVE, added=True
     )  # generated roads: the seed of the geometry (simulation.roads)

@@ -54,7 +54,9 @@ HAND_WRITTEN_RANGES = {
         "demand_levels": POSITIVE, "bottleneck_levels": POSITIVE,
         "lane_change_duration_s": POSITIVE, "lc_strategic": NON_NEGATIVE,
         "lc_cooperative": between(0, 1), "lc_speed_gain": NON_NEGATIVE,
-        "position_noise_m": NON_NEGATIVE, "road_seed": NON_NEGATIVE,
+        "position_noise_m": NON_NEGATIVE, "action_step_s": NON_NEGATIVE,
+        "lateral_resolution_m": NON_NEGATIVE, "lc_sigma": NON_NEGATIVE,
+        "road_seed": NON_NEGATIVE,
         "road_seeds": NON_NEGATIVE,
     },
     "model": {

@@ -44,6 +44,18 @@ def _g(v: float) -> str:
     return f"{v:.6g}"
 
 
+def _driver_options(config: SimulationConfig) -> dict[str, str]:
+    """The vType attributes of the options left out at their defaults, so that a config
+    without them writes the routes it always wrote: the action step and, with the sublane
+    model, its lateral imperfection."""
+    options = {}
+    if config.action_step_s > 0:
+        options["actionStepLength"] = _g(config.action_step_s)
+    if config.lateral_resolution_m > 0 and config.lc_sigma > 0:
+        options["lcSigma"] = _g(config.lc_sigma)
+    return options
+
+
 def routes_xml(scenario: Scenario | Road, config: SimulationConfig) -> ET.Element:
     """The ``routes`` document for the scenario's entries, from time 0 to the end (a
     generated road: its origin-destination flows, ``roads.road_flows``)."""
@@ -73,11 +85,12 @@ def routes_xml(scenario: Scenario | Road, config: SimulationConfig) -> ET.Elemen
             sigma=_g(config.sigma),
             tau=_g(config.tau),
             speedFactor=speed_factor,
-            laneChangeModel="LC2013",
+            laneChangeModel="SL2015" if config.lateral_resolution_m > 0 else "LC2013",
             lcStrategic=_g(config.lc_strategic),
             lcCooperative=_g(config.lc_cooperative),
             lcSpeedGain=_g(config.lc_speed_gain),
             probability=_g(share[vt.id]),
+            attrib=_driver_options(config),
         )
     end = config.warmup_s + config.seconds
     if isinstance(scenario, Road):

@@ -3,8 +3,11 @@
 Lane changes are LC2013's continuous manoeuvres (``--lanechange.duration``): the vehicle
 moves sideways at constant speed (lane width / duration) and its FCD ``lane`` switches
 when it crosses the lane border, so the recorded lane is always the lane it is in.
-The sublane model (SL2015) was not chosen: it was 8x slower on ngsim-like, braked hard in
-the weave and lets vehicles drift within their lane, which lane-centred data does not need.
+The sublane model (SL2015, ``simulation.lateral_resolution_m`` > 0) is an option, not the
+default: it was 8x slower on ngsim-like and braked hard in the weave; it lets vehicles move
+within their lane (``lc_sigma``: lateral imperfection), which NGSIM's drivers do and
+lane-centred LC2013 does not (its lane changes then take SL2015's lateral speed, not
+``lanechange.duration``).
 Teleports are disabled (a teleport would be a jump in a track) and collisions only warn.
 """
 
@@ -47,7 +50,6 @@ def sumo_arguments(net: str, routes: str, fcd: str, config: SimulationConfig) ->
         "--end", f"{end_time(config):.1f}",
         "--step-length", f"{STEP_S}",
         "--seed", str(config.seed),
-        "--lanechange.duration", f"{config.lane_change_duration_s:g}",
         "--time-to-teleport", "-1",
         "--collision.action", "warn",
         "--device.fcd.begin", f"{round(config.warmup_s / STEP_S) * STEP_S:.1f}",
@@ -59,6 +61,13 @@ def sumo_arguments(net: str, routes: str, fcd: str, config: SimulationConfig) ->
         "--xml-validation", "never",
         "--duration-log.statistics", "true",
         *(GENERATED_ROAD_OPTIONS if config.scenario in GENERATED_SCENARIOS else []),
+        # the sublane model moves vehicles sideways by its own lateral speed; SUMO takes
+        # one of the two options only
+        *(
+            ["--lateral-resolution", f"{config.lateral_resolution_m:g}"]
+            if config.lateral_resolution_m > 0
+            else ["--lanechange.duration", f"{config.lane_change_duration_s:g}"]
+        ),
     ]  # fmt: skip
 
 

@@ -139,6 +139,11 @@ def check_config(config: SimulationConfig) -> Scenario | Road:
             f"simulation.road_seed / road_seeds: scenario {config.scenario!r} is a fixed road; "
             f"expected them for a generated one ({', '.join(GENERATED_SCENARIOS)})"
         )
+    if config.lc_sigma > 0 and config.lateral_resolution_m == 0:
+        raise ConfigError(
+            f"simulation.lc_sigma = {config.lc_sigma:g}: lateral imperfection needs the sublane "
+            "model; expected simulation.lateral_resolution_m > 0 (or lc_sigma = 0)"
+        )
     if len(set(config.road_seeds)) < len(config.road_seeds):
         raise ConfigError(
             f"simulation.road_seeds: expected distinct seeds, got {config.road_seeds!r}"
