@@ -325,6 +325,7 @@ def plot(summary: dict[str, Any], path: Path) -> Path:
     ax.axhline(10.0, color="0.6", linestyle="--", linewidth=1, label="goal: within 10 %")
     ax.axhline(0.0, color="0.3", linewidth=0.8)
     ax.set_xscale("log", base=2)
+    ax.set_yscale("symlog", linthresh=10.0)  # gaps of a few % to several 100 %
     ax.set_xlabel("training roads N")
     ax.set_ylabel(f"minFDE6 at {summary['horizons_s'][-1]:g} s: unseen / seen - 1 [%]")
     ax.grid(True, color="0.9")
