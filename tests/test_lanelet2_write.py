@@ -142,6 +142,18 @@ def _file_links(net_file: Path) -> tuple[set[str], dict[str, list[str]]]:
     return lanes, nxt
 
 
+def _same_routes(lmap: LaneletMap, net: SumoNet, net_file: Path) -> list[tuple[str, ...]]:
+    """The map's routes as SUMO lanes, checked to be the network's and its file's: links by
+    shared node ids only, as many as the network's, the same routes in both readers."""
+    assert lmap.quirks["coordinate_links"] == 0
+    assert lmap.link_count == sum(len(s) for s in net.successors.values())
+    routes = _lane_routes(lmap)
+    expected = _file_routes(net_file)
+    assert len(routes) == len(set(routes)) == len(sumo_routes(net)) == len(expected)
+    assert set(routes) == set(sumo_routes(net)) == expected
+    return routes
+
+
 def _file_routes(net_file: Path) -> set[tuple[str, ...]]:
     """The routes' definition applied to the file: maximal simple paths from the lanes
     nothing leads into (every lane of these networks lies on one)."""
@@ -271,13 +283,8 @@ def test_single_lane_roundabout_routes_survive_the_round_trip(
         for b in succ:
             la, lb = lmap.lanelets[by[a]], lmap.lanelets[by[b]]
             assert (la.left_nodes[-1], la.right_nodes[-1]) == (lb.left_nodes[0], lb.right_nodes[0])
-    assert lmap.quirks["coordinate_links"] == 0
-    assert lmap.link_count == sum(len(s) for s in net.successors.values())
     # the routes: those of the file's connections, the same in both readers
-    routes = _lane_routes(lmap)
-    expected = _file_routes(roundabout1)
-    assert len(routes) == len(set(routes)) == len(sumo_routes(net)) == len(expected)
-    assert set(routes) == set(sumo_routes(net)) == expected
+    routes = _same_routes(lmap, net, roundabout1)
     # what they are, from the file's connections between edges: each entry arm reaches
     # exits by the ring; one route per (entry, exit) pair (one lane: one way to go), plus
     # per entry the route once round the ring, which stops where it would re-enter it
@@ -351,12 +358,7 @@ def test_two_lane_roundabout_routes_survive_the_round_trip(
     net = read_sumo_net(net_file)
     lmap = _round_trip(net, tmp_path)
     assert {net.lanes[lane].index for lane in net.lanes if not lane.startswith(":")} == {0, 1}
-    assert lmap.quirks["coordinate_links"] == 0
-    assert lmap.link_count == sum(len(s) for s in net.successors.values())
-    routes = _lane_routes(lmap)
-    expected = _file_routes(net_file)
-    assert len(routes) == len(set(routes)) == len(sumo_routes(net)) == len(expected)
-    assert set(routes) == set(sumo_routes(net)) == expected
+    routes = _same_routes(lmap, net, net_file)
     assert {_edge(r[0]) for r in routes} == {"in0", "in1", "in2", "in3"}
     assert _hausdorff_both_ways(sumo_route_centerlines(net), route_centerlines(lmap)) < tolerance_m
     turn = _largest_turn(net)
