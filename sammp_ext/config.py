@@ -114,23 +114,31 @@ def key(
 ) -> _T:
     """A config field with its default, the ``range`` its numbers must lie in, its ``roles``
     and ``moved_from``: the section it was read from before (the old place is still read,
-    with a DeprecationWarning). ``added``: a [scenes] or [lanes] key added after caches were
-    built without it, whose default does what those caches hold; at its default it stays out
-    of the cache fingerprint (``cache_protocol``), so that they stay valid."""
+    with a DeprecationWarning). ``added``: a key added after caches (a [scenes] or [lanes]
+    key) or simulations (a [simulation] key) were made without it, whose default does what
+    they hold; at its default it stays out of what they are compared by
+    (``without_added_defaults``: the cache fingerprint, a run's ``simulation.json``), so that
+    they stay valid."""
     metadata = {
         "range": range, "roles": frozenset(roles), "moved_from": moved_from, "added": added,
     }  # fmt: skip
     return field(default=default, metadata=metadata)
 
 
-def cache_protocol(section: ScenesConfig | LanesConfig) -> dict[str, Any]:
-    """The keys of a [scenes] or [lanes] section that a cache depends on, as plain values:
-    every key, but an ``added`` key at its default."""
+def without_added_defaults(section: Any) -> dict[str, Any]:
+    """The keys of a config section (a dataclass of ``key`` fields) and their values: every
+    key, but an ``added`` key at its default."""
     return {
         f.name: getattr(section, f.name)
         for f in dataclasses.fields(section)
         if not (f.metadata.get("added") and getattr(section, f.name) == f.default)
     }
+
+
+def cache_protocol(section: ScenesConfig | LanesConfig) -> dict[str, Any]:
+    """The keys of a [scenes] or [lanes] section that a cache depends on, as plain values:
+    every key, but an ``added`` key at its default."""
+    return without_added_defaults(section)
 
 
 def _range_of(f: dataclasses.Field[Any]) -> Range | None:

@@ -65,7 +65,7 @@ def _fit_key(cache: str | Path, max_samples: int, batch_size: int) -> tuple[Any,
     try:
         manifest = (root / "manifest.json").read_bytes()
         files = sorted(json.loads(manifest).get("files") or {})
-        stats = tuple((f, (root / f).stat().st_size, (root / f).stat().st_mtime_ns) for f in files)
+        stats = tuple((f, st.st_size, st.st_mtime_ns) for f in files for st in [(root / f).stat()])
     except (OSError, ValueError, AttributeError):
         return None
     digest = hashlib.sha256(manifest).hexdigest()

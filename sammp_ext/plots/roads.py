@@ -9,7 +9,6 @@ equal aspect; the title names the road and its drawn parameters.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -19,8 +18,8 @@ from matplotlib.collections import LineCollection
 
 from lanes.sumo_net import read_sumo_net
 from sammp_ext.canvas import new_figure, save_png
-from sammp_ext.data.sources.sumo import run_locations
-from sammp_ext.data.sources.sumo_format import FCD_FILE, INFO_FILE
+from sammp_ext.data.sources.sumo import road_of, run_infos
+from sammp_ext.data.sources.sumo_format import FCD_FILE
 from sammp_ext.errors import DataError
 from sammp_ext.simulation.network import NET_FILE
 
@@ -36,14 +35,14 @@ _SHOWN = {  # parameters named in a panel's title, per family
 def road_gallery(folder: str | Path, out: str | Path, *, columns: int = 4) -> Path:
     """Draw every generated road of the ``simulate`` output ``folder`` into the PNG ``out``;
     a DataError when the folder holds no generated road."""
-    runs = {run: road for run, road in run_locations(folder).items() if road}
+    runs = {run: info for run, info in run_infos(folder).items() if road_of(info)}
     if not runs:
         raise DataError(
             f"{folder}: no generated road (simulate a road family, e.g. --scenario roads)"
         )
     rows = math.ceil(len(runs) / columns)
     fig = new_figure((3.2 * columns, 3.2 * rows))
-    for k, (run, road) in enumerate(runs.items()):
+    for k, (run, run_info) in enumerate(runs.items()):
         ax = fig.add_subplot(rows, columns, k + 1)
         net = read_sumo_net(run / NET_FILE)
         normal = [lane.shape for lane in net.lanes.values() if not lane.internal]
@@ -59,11 +58,11 @@ def road_gallery(folder: str | Path, out: str | Path, *, columns: int = 4) -> Pa
         for vehicle, color in zip(first, colors, strict=True):
             sel = ids == vehicle
             ax.plot(x[sel], y[sel], color=color, linewidth=0.5, alpha=0.7)
-        info = json.loads((run / INFO_FILE).read_text())["scenario"]
+        info = run_info["scenario"]
         shown = ", ".join(
             f"{name}={info['parameters'][name]}" for name in _SHOWN.get(info["family"], ())
         )
-        ax.set_title(f"{road}\n{shown}", fontsize=8)
+        ax.set_title(f"{road_of(run_info)}\n{shown}", fontsize=8)
         ax.set_aspect("equal")
         ax.autoscale_view()
         ax.tick_params(labelsize=6)

@@ -485,9 +485,7 @@ def road_flows(road: Road, config: SimulationConfig, end: float) -> list[ET.Elem
     """One Poisson flow per (entry, way out) of the road, ``type="traffic"``, SUMO-routed."""
     flows = []
     for src, dst, share in road.trips:
-        factor = road.entries.get(src)
-        if factor is None:
-            continue
+        factor = road.entries[src]  # every trip starts at an entry
         if factor < 0:
             veh_h = config.ramp_demand_veh_h * share
         else:

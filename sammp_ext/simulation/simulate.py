@@ -20,7 +20,7 @@ from typing import Any, cast
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from sammp_ext.config import GENERATED_SCENARIOS, SimulationConfig
+from sammp_ext.config import GENERATED_SCENARIOS, SimulationConfig, without_added_defaults
 from sammp_ext.data.sources.noise import NOISE_CORRELATION_S
 from sammp_ext.data.sources.sumo_format import FCD_FILE, INFO_FILE, INFO_FORMAT, SET_FORMAT
 from sammp_ext.errors import ConfigError
@@ -81,12 +81,7 @@ def simulation_is_current(config: SimulationConfig, out: Path) -> bool:
 def _as_dict(config: SimulationConfig) -> dict[str, Any]:
     """The config as JSON stores it (tuples as lists); a key added later (``added``) only
     when it is not at its default, so that the runs written before it stay current."""
-    values = {
-        f.name: getattr(config, f.name)
-        for f in dataclasses.fields(config)
-        if not (f.metadata.get("added") and getattr(config, f.name) == f.default)
-    }
-    return cast(dict[str, Any], json.loads(json.dumps(values)))
+    return cast(dict[str, Any], json.loads(json.dumps(without_added_defaults(config))))
 
 
 def is_set(config: SimulationConfig) -> bool:

@@ -140,35 +140,47 @@ def read_sumo(path: str | Path, *, locations: Sequence[str] = ()) -> Iterator[Re
     The folder's ``simulation.json`` is read and checked at the call; each run's files are
     read when its recording is asked for."""
     folder = Path(path)
-    runs = run_locations(folder)
+    runs = run_infos(folder)
     if locations:
-        unknown = sorted(set(locations) - set(runs.values()))
+        roads = {road_of(info) for info in runs.values()}
+        unknown = sorted(set(locations) - roads)
         if unknown:
             raise DataError(
                 f"{folder}: no run of the road {unknown[0]!r}; the folder has "
-                f"{', '.join(sorted(set(runs.values()))) or 'no generated road'}"
+                f"{', '.join(sorted(roads - {''})) or 'no generated road'}"
             )
-        runs = {run: road for run, road in runs.items() if road in locations}
-    return _recordings(list(runs))
+        runs = {run: info for run, info in runs.items() if road_of(info) in locations}
+    return _recordings(runs)
 
 
-def run_locations(path: str | Path) -> dict[Path, str]:
-    """Each run folder of a ``simulate`` output folder (itself, or the runs of a set) ->
-    its location: the generated road's name, ``""`` for a fixed scenario."""
+def run_infos(path: str | Path) -> dict[Path, dict[str, Any]]:
+    """Each run folder of a ``simulate`` output folder (itself, or the runs of a set) -> its
+    ``simulation.json``, read and checked."""
     folder = Path(path)
     info = _read_info(folder)
     if info["format"] == SET_FORMAT:
-        out: dict[Path, str] = {}
+        out: dict[Path, dict[str, Any]] = {}
         for run in _key(info, folder / INFO_FILE, "runs"):
-            out.update(run_locations(folder / str(run)))
+            out.update(run_infos(folder / str(run)))
         return out
+    return {folder: info}
+
+
+def road_of(info: dict[str, Any]) -> str:
+    """The generated road a run's ``simulation.json`` names (its location), ``""`` for a
+    fixed scenario."""
     scenario = info.get("scenario", {})
-    return {folder: str(scenario["name"]) if scenario.get("lane_tokens") == "routes" else ""}
+    return str(scenario["name"]) if scenario.get("lane_tokens") == "routes" else ""
 
 
-def _recordings(folders: list[Path]) -> Iterator[Recording]:
-    for folder in folders:
-        yield _read_run(folder, _read_info(folder))
+def run_locations(path: str | Path) -> dict[Path, str]:
+    """Each run folder of a ``simulate`` output folder -> its location (``road_of``)."""
+    return {run: road_of(info) for run, info in run_infos(path).items()}
+
+
+def _recordings(runs: dict[Path, dict[str, Any]]) -> Iterator[Recording]:
+    for folder, info in runs.items():
+        yield _read_run(folder, info)
 
 
 def _read_run(folder: Path, info: dict[str, Any]) -> Recording:
@@ -216,11 +228,10 @@ def _read_run(folder: Path, info: dict[str, Any]) -> Recording:
             correlation_s=float(_key(info, info_path, "position_noise", "correlation_s")),
         )
         x, y = x + e[:, 0], y + e[:, 1]
-    about = info.get("scenario", {})
-    routes = about.get("lane_tokens") == "routes"  # a generated road
+    road = road_of(info)  # a generated road: its name is the recording's location
     name = (
-        f"{about['name']}/seed{config['seed']}"
-        if routes
+        f"{road}/seed{config['seed']}"
+        if road
         else f"sumo-{config['scenario']}-seed{config['seed']}"
     )
     tracks = make_tracks_table(
@@ -236,7 +247,7 @@ def _read_run(folder: Path, info: dict[str, Any]) -> Recording:
         width=width,
         vehicle_class=cls,
     )
-    if routes:
+    if road:
         return Recording(
             name=name,
             hz=hz,
